@@ -1,0 +1,490 @@
+"""Configuration models for ``campaign.toml`` and ``rig.toml``.
+
+Every field has a default (where one makes sense), a unit and a one-line description;
+``phenofuse config defaults`` prints them and ``phenofuse config schema`` prints the JSON
+Schema.  The minimal files of the data contract (``docs/data-format.md``) load unchanged.
+
+Stage parameters (``[plant]``, ``[qc]``, ...) are pydantic models too; each stage of the
+pipeline receives only its own section, never the whole configuration.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+
+#: Default sensor names of the thesis rig (SPEC §0), in ascending wavelength for the bands.
+DEFAULT_SENSORS = (
+    "rgb_left",
+    "rgb_right",
+    "ms490",
+    "ms550",
+    "ms680",
+    "ms720",
+    "ms800",
+    "ms900",
+    "thermal",
+)
+
+SENSOR_NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+
+
+def field(default: Any = ..., description: str = "", unit: str | None = None, **kwargs: Any):
+    """A pydantic ``Field`` carrying a one-line description and a unit.
+
+    Parameters
+    ----------
+    default
+        Default value (``...`` for a required field).
+    description
+        One line shown by ``phenofuse config defaults`` and in the JSON Schema.
+    unit
+        Physical unit of the value (``"m"``, ``"s"``, ``"px"``, ``"°C"``...), or ``None``
+        for dimensionless values and names.
+    """
+    extra = dict(kwargs.pop("json_schema_extra", {}) or {})
+    if unit is not None:
+        extra["unit"] = unit
+    return Field(default, description=description, json_schema_extra=extra or None, **kwargs)
+
+
+class Section(BaseModel):
+    """Base of every configuration table: unknown keys are kept (the contract allows more
+    keys) and reported as warnings by ``phenofuse validate``."""
+
+    model_config = ConfigDict(extra="allow", validate_assignment=True)
+
+
+# --------------------------------------------------------------------------------------
+# rig.toml
+# --------------------------------------------------------------------------------------
+
+
+class CameraConfig(Section):
+    """One sensor of the rig (``[cameras.NAME]``)."""
+
+    kind: Literal["rgb", "mono", "thermal"] = field(
+        description="Sensor kind: rgb (H x W x 3), mono (one band) or thermal (°C float image)"
+    )
+    width: int = field(description="Image width", unit="px", gt=0)
+    height: int = field(description="Image height", unit="px", gt=0)
+    bit_depth: int | None = field(
+        None,
+        description="Bits per sample of the raw digital numbers; None for float images "
+        "(thermal in °C)",
+        unit="bit",
+        ge=1,
+        le=32,
+    )
+    fx: float | None = field(
+        None, description="Focal length along x; derived from hfov_deg when absent", unit="px", gt=0
+    )
+    fy: float | None = field(
+        None, description="Focal length along y; derived from vfov_deg when absent", unit="px", gt=0
+    )
+    cx: float | None = field(None, description="Principal point x; width / 2 when absent", unit="px")
+    cy: float | None = field(
+        None, description="Principal point y; height / 2 when absent", unit="px"
+    )
+    distortion: list[float] = field(
+        default_factory=lambda: [0.0] * 5,
+        description="OpenCV distortion coefficients k1 k2 p1 p2 k3 [k4 k5 k6 ...]",
+    )
+    hfov_deg: float | None = field(
+        None, description="Horizontal field of view; derived from fx when absent", unit="deg", gt=0, lt=180
+    )
+    vfov_deg: float | None = field(
+        None, description="Vertical field of view; derived from fy when absent", unit="deg", gt=0, lt=180
+    )
+    band_nm: float | None = field(
+        None, description="Centre wavelength of a mono camera's filter", unit="nm", gt=0
+    )
+    bandwidth_nm: float = field(
+        10.0, description="Full width of the filter (ideal rectangular filter)", unit="nm", gt=0
+    )
+    filter_curve: str | None = field(
+        None,
+        description="Optional CSV wavelength_nm,transmittance of the measured filter "
+        "(relative to rig.toml)",
+    )
+    position_mm: list[float] = field(
+        default_factory=lambda: [0.0, 0.0, 0.0],
+        description="Camera centre in the master camera frame (x right, y down, z forward)",
+        unit="mm",
+        min_length=3,
+        max_length=3,
+    )
+    rotation_deg: list[float] = field(
+        default_factory=lambda: [0.0, 0.0, 0.0],
+        description="Rotation of this camera relative to the master about x, y, z, applied "
+        "in that order",
+        unit="deg",
+        min_length=3,
+        max_length=3,
+    )
+    response_model: Literal["linear", "polynomial"] = field(
+        "linear", description="Camera response DN = sum(c_k * Hlens^k, k = 1..n)"
+    )
+    response_coefficients: list[float] | None = field(
+        None,
+        description="Response coefficients c_1..c_n of DN = f(Hlens), Hlens in J m-2 "
+        "(ILS band integral convention)",
+    )
+    emissivity: float = field(
+        0.98, description="Emissivity assumed by a thermal camera's temperature output", gt=0, le=1
+    )
+
+    @field_validator("distortion")
+    @classmethod
+    def _distortion_length(cls, value: list[float]) -> list[float]:
+        if len(value) not in (4, 5, 8, 12, 14):
+            raise ValueError(
+                f"expected 4, 5, 8, 12 or 14 OpenCV coefficients (k1 k2 p1 p2 k3 ...), got {len(value)}"
+            )
+        return value
+
+    @model_validator(mode="after")
+    def _kind_rules(self) -> CameraConfig:
+        if self.fx is None and self.hfov_deg is None:
+            raise ValueError("give the focal length fx (px) or the field of view hfov_deg")
+        if self.kind != "thermal" and self.bit_depth is None:
+            raise ValueError(f"a {self.kind} camera needs bit_depth (bits per raw sample)")
+        if self.kind == "mono" and self.band_nm is None:
+            raise ValueError("a mono camera needs band_nm (centre wavelength of its filter)")
+        return self
+
+    # Derived intrinsics -------------------------------------------------------------
+    @property
+    def focal_x(self) -> float:
+        """Focal length along x (px), from ``fx`` or ``hfov_deg``."""
+        if self.fx is not None:
+            return float(self.fx)
+        return self.width / 2.0 / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def focal_y(self) -> float:
+        """Focal length along y (px), from ``fy``, ``vfov_deg`` or ``fx`` (square pixels)."""
+        if self.fy is not None:
+            return float(self.fy)
+        if self.vfov_deg is not None:
+            return self.height / 2.0 / math.tan(math.radians(self.vfov_deg) / 2.0)
+        return self.focal_x
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """Principal point (cx, cy) in px."""
+        cx = self.width / 2.0 if self.cx is None else float(self.cx)
+        cy = self.height / 2.0 if self.cy is None else float(self.cy)
+        return cx, cy
+
+    @property
+    def fov_deg(self) -> tuple[float, float]:
+        """(horizontal, vertical) field of view in degrees, given or derived."""
+        h = self.hfov_deg or math.degrees(2 * math.atan(self.width / 2.0 / self.focal_x))
+        v = self.vfov_deg or math.degrees(2 * math.atan(self.height / 2.0 / self.focal_y))
+        return h, v
+
+    @property
+    def max_dn(self) -> float | None:
+        """Largest digital number the sensor can produce (saturation), None for float images."""
+        return None if self.bit_depth is None else float(2**self.bit_depth - 1)
+
+
+class StereoPairConfig(Section):
+    """The RGB stereo pair (``[stereo]``)."""
+
+    left: str = field("rgb_left", description="Left camera of the pair (reference of disparity)")
+    right: str = field("rgb_right", description="Right camera of the pair")
+    calibration: str | None = field(
+        None, description="Optional stereo calibration file written by 'phenofuse calibrate stereo'"
+    )
+
+
+class IlsConfig(Section):
+    """The incident-light spectrometer (``[ils]``)."""
+
+    range_nm: list[float] = field(
+        default_factory=lambda: [350.0, 1000.0],
+        description="Spectral range integrated for the total irradiance E (cloudiness index)",
+        unit="nm",
+        min_length=2,
+        max_length=2,
+    )
+
+
+class RigConfig(Section):
+    """``rig.toml``: every sensor of the platform, poses relative to the master camera."""
+
+    master: str = field("ms800", description="Master camera: the reference frame of every output")
+    cameras: dict[str, CameraConfig] = field(
+        default_factory=dict, description="One table per sensor present, keyed by sensor name"
+    )
+    stereo: StereoPairConfig | None = field(None, description="The stereo pair, if any")
+    ddtm: str | None = field(
+        None, description="DDTM calibration file written by 'phenofuse calibrate ddtm'"
+    )
+    response: str | None = field(
+        None, description="Response-curve file written by 'phenofuse calibrate response'"
+    )
+    ils: IlsConfig = field(default_factory=IlsConfig, description="Incident-light spectrometer")
+
+    @field_validator("cameras")
+    @classmethod
+    def _names(cls, value: dict[str, CameraConfig]) -> dict[str, CameraConfig]:
+        import re
+
+        for name in value:
+            if not re.match(SENSOR_NAME_PATTERN, name):
+                raise ValueError(
+                    f"sensor name {name!r} must be lower case letters, digits and '_' "
+                    f"(e.g. {', '.join(DEFAULT_SENSORS[:3])})"
+                )
+        return value
+
+    @model_validator(mode="after")
+    def _stereo_names(self) -> RigConfig:
+        if self.stereo is not None:
+            for side in ("left", "right"):
+                name = getattr(self.stereo, side)
+                if name not in self.cameras:
+                    raise ValueError(
+                        f"stereo.{side} = {name!r} is not a camera of the rig "
+                        f"(cameras: {', '.join(self.cameras) or 'none'})"
+                    )
+        return self
+
+    @property
+    def reference(self) -> str | None:
+        """The reference frame of the outputs: the master camera, else the left RGB camera."""
+        if self.master in self.cameras:
+            return self.master
+        if self.stereo is not None:
+            return self.stereo.left
+        rgb = [n for n, c in self.cameras.items() if c.kind == "rgb"]
+        return rgb[0] if rgb else next(iter(self.cameras), None)
+
+    def bands(self) -> list[str]:
+        """Mono cameras sorted by ascending band centre."""
+        mono = [(c.band_nm, n) for n, c in self.cameras.items() if c.kind == "mono"]
+        return [n for _, n in sorted(mono)]
+
+    def rgb_camera(self) -> str | None:
+        """The RGB camera used for colour masks: the stereo left camera, else the first RGB."""
+        if self.stereo is not None and self.cameras[self.stereo.left].kind == "rgb":
+            return self.stereo.left
+        rgb = [n for n, c in self.cameras.items() if c.kind == "rgb"]
+        return rgb[0] if rgb else None
+
+    @classmethod
+    def load(cls, path: str | Path) -> RigConfig:
+        """Read and validate a ``rig.toml`` file (raises on the first problem; use
+        :func:`phenofuse.validate.validate_campaign` to list them all)."""
+        path = Path(path)
+        with path.open("rb") as f:
+            rig = cls.model_validate(tomllib.load(f))
+        rig._source = path.resolve()
+        return rig
+
+    _source: Path | None = PrivateAttr(None)
+
+    @property
+    def source(self) -> Path | None:
+        """The file this rig was read from, if any."""
+        return self._source
+
+
+# --------------------------------------------------------------------------------------
+# campaign.toml
+# --------------------------------------------------------------------------------------
+
+
+class CampaignInfo(Section):
+    """``[campaign]``."""
+
+    name: str = field(description="Campaign name, used in the report and the trait records")
+    description: str = field("", description="Free text shown in the report")
+
+
+class SiteConfig(Section):
+    """``[site]``: where the trial is (sun position, thermal time)."""
+
+    latitude: float = field(description="Latitude, north positive", unit="deg", ge=-90, le=90)
+    longitude: float = field(description="Longitude, east positive", unit="deg", ge=-180, le=180)
+    elevation_m: float = field(0.0, description="Elevation above sea level", unit="m")
+    timezone: str = field("UTC", description="IANA time zone name, e.g. Europe/Brussels")
+
+    @field_validator("timezone")
+    @classmethod
+    def _tz(cls, value: str) -> str:
+        try:
+            ZoneInfo(value)
+        except (ZoneInfoNotFoundError, ValueError) as exc:
+            raise ValueError(
+                f"unknown time zone {value!r}: use an IANA name such as 'Europe/Brussels'"
+            ) from exc
+        return value
+
+
+class PathsConfig(Section):
+    """``[paths]``: input files (relative to campaign.toml) and the output folder."""
+
+    rig: str = field("rig.toml", description="Rig description (cameras, poses, calibration)")
+    captures: str = field("captures.csv", description="Capture manifest, one row per capture")
+    plots: str = field("plots.csv", description="Plot table: trial, block, treatment, factors")
+    output: str = field("results", description="Output folder (created if needed)")
+    weather: str | None = field(None, description="Optional weather table (CWSI, thermal time)")
+    references: str | None = field(
+        None, description="Optional destructive references (LAI, dry matter, %N, ...)"
+    )
+    panel: str | None = field(None, description="Optional reflectance panel spectra (panel.toml)")
+
+
+class ProcessingConfig(Section):
+    """``[processing]``: how the campaign is run."""
+
+    workers: int | None = field(
+        None, description="Worker processes of the local executor; None = number of cores", ge=1
+    )
+    scheduler: str | None = field(
+        None, description="Dask scheduler address (tcp://host:8786); None = local executor"
+    )
+    progress: bool = field(True, description="Show a progress bar on the terminal")
+
+
+class QcParams(Section):
+    """``[qc]``: input sanity checks applied to every sensor image before it is used."""
+
+    saturated_fraction_max: float = field(
+        0.02,
+        description="Largest share of pixels at the maximum DN before an image is flagged saturated",
+        ge=0,
+        le=1,
+    )
+    black_fraction_max: float = field(
+        0.01,
+        description="An image whose 99.9th percentile is below this share of full scale is "
+        "flagged black (lens cap, failed exposure)",
+        ge=0,
+        le=1,
+    )
+    max_time_skew_s: float = field(
+        1.0, description="Largest tolerated time skew between the sensors of a capture", unit="s"
+    )
+
+
+class PlantMaskParams(Section):
+    """``[plant]``: plant / background mask (SPEC §5 on 800 nm, SPEC §2 ExR on RGB)."""
+
+    nir_search_range: list[float] = field(
+        default_factory=lambda: [20.0, 60.0],
+        description="Range where the first local minimum of the 800-nm histogram is searched, "
+        "in 8-bit units (scaled to the camera's bit depth)",
+        unit="DN (8-bit)",
+        min_length=2,
+        max_length=2,
+    )
+    histogram_bins: int = field(256, description="Number of histogram bins over full scale", ge=16)
+    histogram_smoothing: float = field(
+        2.0, description="Gaussian smoothing of the histogram before the minimum search", unit="bins", ge=0
+    )
+    exr_threshold: float = field(
+        0.05, description="RGB pixels with Excess Red 1.4 r - g below this are plant", ge=-1, le=1
+    )
+
+
+class CampaignConfig(Section):
+    """``campaign.toml``: the one configuration file of a campaign run."""
+
+    campaign: CampaignInfo
+    site: SiteConfig
+    paths: PathsConfig = field(default_factory=PathsConfig, description="Input and output paths")
+    processing: ProcessingConfig = field(
+        default_factory=ProcessingConfig, description="Executor and progress options"
+    )
+    qc: QcParams = field(default_factory=QcParams, description="Input sanity checks")
+    plant: PlantMaskParams = field(
+        default_factory=PlantMaskParams, description="Plant / background mask"
+    )
+
+    _source: Path | None = PrivateAttr(None)
+
+    @classmethod
+    def load(cls, path: str | Path) -> CampaignConfig:
+        """Read and validate ``campaign.toml`` (raises on the first problem; use
+        :func:`phenofuse.validate.validate_campaign` to list them all)."""
+        path = Path(path)
+        with path.open("rb") as f:
+            cfg = cls.model_validate(tomllib.load(f))
+        cfg._source = path.resolve()
+        return cfg
+
+    @property
+    def root(self) -> Path:
+        """Folder of campaign.toml: relative paths are relative to it."""
+        return self._source.parent if self._source is not None else Path.cwd()
+
+    def resolve(self, relative: str | None) -> Path | None:
+        """Absolute path of a path given in the configuration."""
+        if relative is None or relative == "":
+            return None
+        p = Path(relative).expanduser()
+        return p if p.is_absolute() else (self.root / p).resolve()
+
+    @property
+    def output_dir(self) -> Path:
+        """Absolute output folder."""
+        return self.resolve(self.paths.output)
+
+    def section(self, name: str) -> BaseModel:
+        """The parameter model of one configuration table (what a stage receives)."""
+        return getattr(self, name)
+
+
+def iter_fields(model: type[BaseModel], prefix: str = ""):
+    """Yield ``(key, default, unit, description)`` for every field of a model, recursively.
+
+    Used by ``phenofuse config defaults``.
+    """
+    for name, info in model.model_fields.items():
+        key = f"{prefix}{name}"
+        annotation = info.annotation
+        sub = _model_of(annotation)
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        unit = extra.get("unit", "")
+        if sub is not None and not _is_mapping(annotation):
+            yield key, "", unit, info.description or ""
+            yield from iter_fields(sub, prefix=key + ".")
+        elif sub is not None:  # dict[str, Model]
+            yield key, "{}", unit, info.description or ""
+            yield from iter_fields(sub, prefix=key + ".<name>.")
+        else:
+            if info.default_factory is not None:
+                default = info.default_factory()
+            elif info.is_required():
+                default = "(required)"
+            else:
+                default = info.default
+            yield key, default, unit, info.description or ""
+
+
+def _model_of(annotation: Any) -> type[BaseModel] | None:
+    import typing
+
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        sub = _model_of(arg)
+        if sub is not None:
+            return sub
+    return None
+
+
+def _is_mapping(annotation: Any) -> bool:
+    import typing
+
+    return typing.get_origin(annotation) is dict

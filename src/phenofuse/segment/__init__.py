@@ -1,0 +1,11 @@
+"""Organ masks: plant / background, leaves, sunny / shady leaves, damage."""
+
+from phenofuse.segment.plant import (
+    Threshold,
+    excess_red,
+    exr_plant_mask,
+    first_histogram_minimum,
+    nir_plant_mask,
+)
+
+__all__ = ["Threshold", "excess_red", "exr_plant_mask", "first_histogram_minimum", "nir_plant_mask"]
