@@ -299,6 +299,54 @@ class RigConfig(Section):
 
 
 # --------------------------------------------------------------------------------------
+# panel.toml
+# --------------------------------------------------------------------------------------
+
+
+class PanelTarget(Section):
+    """One reflectance target of the panel (``[targets.NAME]``)."""
+
+    center_mm: list[float] = field(
+        description="Target centre in the panel plane; origin = marker centre, x along the "
+        "marker's top edge (corner 0 -> 1), y along its left edge (corner 0 -> 3)",
+        unit="mm",
+        min_length=2,
+        max_length=2,
+    )
+    size_mm: list[float] = field(
+        description="Target width (along x) and height (along y)", unit="mm", min_length=2, max_length=2
+    )
+    wavelength_nm: list[float] = field(description="Wavelengths of the reflectance spectrum", unit="nm")
+    reflectance: list[float] = field(description="Hemispherical reflectance (0-1) at those wavelengths")
+
+    @model_validator(mode="after")
+    def _same_length(self) -> PanelTarget:
+        if len(self.wavelength_nm) != len(self.reflectance) or len(self.reflectance) < 2:
+            raise ValueError("wavelength_nm and reflectance need the same length (>= 2)")
+        return self
+
+
+class PanelConfig(Section):
+    """``panel.toml``: the reflectance panel (4 targets and an ArUco marker, SPEC §1)."""
+
+    aruco_dictionary: str = field("DICT_4X4_50", description="OpenCV ArUco dictionary name")
+    marker_id: int = field(0, description="Id of the panel's ArUco marker", ge=0)
+    marker_size_mm: float = field(50.0, description="Side of the ArUco marker", unit="mm", gt=0)
+    reference_target: str = field(
+        "dark_grey", description="Target used for the per-date BRF correction (SPEC §5)"
+    )
+    targets: dict[str, PanelTarget] = field(
+        default_factory=dict, description="Targets keyed by name (black, dark_grey, light_grey, white)"
+    )
+
+    @classmethod
+    def load(cls, path: str | Path) -> PanelConfig:
+        """Read and validate ``panel.toml``."""
+        with Path(path).open("rb") as f:
+            return cls.model_validate(tomllib.load(f))
+
+
+# --------------------------------------------------------------------------------------
 # campaign.toml
 # --------------------------------------------------------------------------------------
 
