@@ -1,0 +1,450 @@
+"""MicaSense RedEdge captures: single-band TIFFs with radiometric metadata in XMP.
+
+A RedEdge capture is five 16-bit TIFFs ``IMG_NNNN_1.tif`` ... ``IMG_NNNN_5.tif`` (Blue, Green,
+Red, NIR, Red edge). Everything needed for radiometry is in the EXIF tags and the XMP packet
+(``MicaSense:RadiometricCalibration``, ``Camera:VignettingCenter``,
+``Camera:VignettingPolynomial``, ``ExposureTime``, ``ISOSpeed``, ``BlackLevel``, the DLS
+irradiance...); it is read here with ``tifffile`` and the standard XML parser (no exiftool).
+
+Radiance model, as MicaSense documents it (``micasense/imageprocessing``, ``image.py``)::
+
+    L = V(x, y) · R(y) · (p − p_BL) · a1 / (g · t_e · 2^bits)       [W m-2 sr-1 nm-1]
+    V = 1 / (1 + Σ_{i=1..6} k_i r^i),  r = distance to the vignetting centre (px)
+    R = 1 / (1 + a2 · y / t_e − a3 · y)   (row gradient of the rolling shutter)
+
+with ``p`` the raw DN, ``p_BL`` the black level, ``g = ISO / 100`` and ``t_e`` the exposure (s).
+Negative values are floored to 0. Upstream takes panel statistics on undistorted images
+(:func:`undistort`, OpenCV model with ``getOptimalNewCameraMatrix(alpha=1)``).
+
+To stand in for the multispectral array of phenofuse, :func:`corrected_dn` returns
+``V · R · (p − p_BL) / g`` and :func:`camera_config` a ``rig.toml`` camera whose linear
+response ``DN = c1 · Hlens`` has ``c1 = 2^bits / (a1 · FWHM)``: the phenofuse BRF
+``π · Hlens / (E_band · t)`` then equals MicaSense's reflectance ``π · L / E``
+(``E_band = E · FWHM`` in the band-integral convention of :mod:`phenofuse.io.spectra`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import re
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tifffile
+
+from phenofuse.config import CameraConfig
+
+__all__ = [
+    "MicaSenseError",
+    "MicaSenseImage",
+    "MicaSenseMetadata",
+    "camera_config",
+    "camera_matrix",
+    "corrected_dn",
+    "distortion_coefficients",
+    "panel_irradiance",
+    "parse_xmp",
+    "radiance",
+    "read_micasense_capture",
+    "read_micasense_image",
+    "row_gradient",
+    "undistort",
+    "vignetting",
+]
+
+_RDF = "{http://www.w3.org/1999/02/22-rdf-syntax-ns#}"
+_NAMESPACES = {
+    "http://micasense.com/MicaSense/1.0/": "MicaSense",
+    "http://pix4d.com/1.0": "Camera",
+    "http://pix4d.com/1.0/": "Camera",
+    "http://micasense.com/DLS/1.0/": "DLS",
+}
+
+
+class MicaSenseError(ValueError):
+    """A file that is not a usable MicaSense capture (names the file and the missing key)."""
+
+
+@dataclass(frozen=True)
+class MicaSenseMetadata:
+    """Radiometric and geometric metadata of one MicaSense band image.
+
+    Attributes
+    ----------
+    path : str
+        Source file.
+    band_name : str
+        ``Blue``, ``Green``, ``Red``, ``NIR``, ``Red edge``.
+    band_index : int
+        1-based band number (file suffix ``_N``).
+    center_wavelength_nm, fwhm_nm : float
+        Filter centre and full width at half maximum (nm).
+    width, height : int
+        Image size (px).
+    bits_per_sample : int
+        Container bit depth (16): DN are normalised by ``2**bits_per_sample``.
+    black_level : float
+        Mean of the ``BlackLevel`` tag (DN).
+    exposure_s : float
+        Exposure time (s).
+    iso : float
+        ISO speed; ``gain = iso / 100``.
+    radiometric_calibration : tuple of float
+        (a1, a2, a3).
+    vignetting_center_px : tuple of float
+        (x, y) px.
+    vignetting_polynomial : tuple of float
+        k_1 .. k_6 (px^-i).
+    focal_length_px : float
+        Focal length (px).
+    principal_point_px : tuple of float
+        (cx, cy) px.
+    distortion : tuple of float
+        (k1, k2, k3, p1, p2), MicaSense order.
+    dls_irradiance_w_m2_nm : float or None
+        DLS spectral irradiance as recorded (raw sensor value, not sun-angle corrected).
+    dls_yaw_pitch_roll_rad : tuple of float or None
+        DLS orientation (rad).
+    utc_time : datetime.datetime or None
+        Capture time (UTC).
+    latitude_deg, longitude_deg, altitude_m : float or None
+        GPS position.
+    capture_id, flight_id, dls_serial, camera_serial : str or None
+        Identifiers.
+    """
+
+    path: str
+    band_name: str
+    band_index: int
+    center_wavelength_nm: float
+    fwhm_nm: float
+    width: int
+    height: int
+    bits_per_sample: int
+    black_level: float
+    exposure_s: float
+    iso: float
+    radiometric_calibration: tuple[float, float, float]
+    vignetting_center_px: tuple[float, float]
+    vignetting_polynomial: tuple[float, ...]
+    focal_length_px: float
+    principal_point_px: tuple[float, float]
+    distortion: tuple[float, float, float, float, float]
+    dls_irradiance_w_m2_nm: float | None = None
+    dls_yaw_pitch_roll_rad: tuple[float, float, float] | None = None
+    utc_time: dt.datetime | None = None
+    latitude_deg: float | None = None
+    longitude_deg: float | None = None
+    altitude_m: float | None = None
+    capture_id: str | None = None
+    flight_id: str | None = None
+    dls_serial: str | None = None
+    camera_serial: str | None = None
+
+    @property
+    def gain(self) -> float:
+        """Sensor gain ``ISO / 100``."""
+        return self.iso / 100.0
+
+    @property
+    def sensor_name(self) -> str:
+        """phenofuse sensor name, ``ms<centre nm>`` (e.g. ``ms475``)."""
+        return f"ms{round(self.center_wavelength_nm)}"
+
+
+@dataclass(frozen=True)
+class MicaSenseImage:
+    """One band image: raw DN (uint16, H x W) and its metadata."""
+
+    raw: np.ndarray
+    metadata: MicaSenseMetadata
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+
+
+def parse_xmp(xmp: bytes | str) -> dict[str, str | list[str]]:
+    """Flatten an XMP packet to ``{"Prefix:Name": text or [items]}``.
+
+    Both XMP forms are read: child elements (with ``rdf:Seq`` / ``rdf:Bag`` lists) and
+    attributes of ``rdf:Description``. Prefixes are MicaSense, Camera and DLS; other
+    namespaces keep their URI in braces.
+    """
+    text = xmp.decode("utf-8", "replace") if isinstance(xmp, bytes) else xmp
+    text = re.sub(r"<\?xpacket[^>]*\?>", "", text).strip()
+    root = ET.fromstring(text)
+    out: dict[str, str | list[str]] = {}
+
+    def key(tag: str) -> str:
+        if tag.startswith("{"):
+            uri, name = tag[1:].split("}", 1)
+            prefix = _NAMESPACES.get(uri)
+            return f"{prefix}:{name}" if prefix else tag
+        return tag
+
+    for desc in root.iter(f"{_RDF}Description"):
+        for attr, value in desc.attrib.items():
+            if not attr.startswith(_RDF):
+                out[key(attr)] = value
+        for child in desc:
+            items = [li.text or "" for li in child.iter(f"{_RDF}li")]
+            out[key(child.tag)] = items if items else (child.text or "").strip()
+    return out
+
+
+def _floats(value: str | list[str] | None) -> tuple[float, ...]:
+    if value is None:
+        return ()
+    parts = value if isinstance(value, list) else re.split(r"[,\s]+", value.strip())
+    return tuple(float(v) for v in parts if v != "")
+
+
+def _rational(value) -> float:
+    if isinstance(value, tuple) and len(value) == 2:
+        return value[0] / value[1]
+    return float(value)
+
+
+def _gps_degrees(values, ref: str | None) -> float | None:
+    if not values:
+        return None
+    parts = [values[i] / values[i + 1] for i in range(0, len(values), 2)]
+    parts += [0.0] * (3 - len(parts))
+    deg = parts[0] + parts[1] / 60.0 + parts[2] / 3600.0
+    return -deg if ref in ("S", "W") else deg
+
+
+def read_micasense_image(path: str | Path) -> MicaSenseImage:
+    """Read one MicaSense band TIFF: raw DN and radiometric metadata.
+
+    Parameters
+    ----------
+    path
+        ``IMG_NNNN_N.tif``.
+
+    Returns
+    -------
+    MicaSenseImage
+
+    Raises
+    ------
+    MicaSenseError
+        When the file lacks the XMP packet or a radiometric key.
+    """
+    path = Path(path)
+    with tifffile.TiffFile(path) as tif:
+        page = tif.pages[0]
+        raw = page.asarray()
+        tags = page.tags
+        if "XMP" not in tags:
+            raise MicaSenseError(f"{path}: no XMP metadata (not a MicaSense image?)")
+        xmp = parse_xmp(tags["XMP"].value)
+        exif = tags["ExifTag"].value if "ExifTag" in tags else {}
+        gps = tags["GPSTag"].value if "GPSTag" in tags else {}
+        black = tags["BlackLevel"].value if "BlackLevel" in tags else (0,)
+        bits = tags["BitsPerSample"].value
+        camera_serial = exif.get("BodySerialNumber")
+
+    def need(name: str):
+        if name not in xmp:
+            raise MicaSenseError(f"{path}: XMP key {name} missing")
+        return xmp[name]
+
+    cal = _floats(need("MicaSense:RadiometricCalibration"))
+    if len(cal) != 3:
+        raise MicaSenseError(f"{path}: RadiometricCalibration needs 3 values, got {len(cal)}")
+    if "ExposureTime" not in exif:
+        raise MicaSenseError(f"{path}: EXIF ExposureTime missing")
+    exposure = _rational(exif["ExposureTime"])
+    iso = float(exif.get("ISOSpeed", exif.get("ISOSpeedRatings", 100)))
+    fp_res = _rational(exif.get("FocalPlaneXResolution", (1, 1)))
+    fp_res_y = _rational(exif.get("FocalPlaneYResolution", (fp_res, 1)))
+    focal = float(_floats(need("Camera:PerspectiveFocalLength"))[0])
+    if str(xmp.get("Camera:PerspectiveFocalLengthUnits", "px")).strip().lower() == "mm":
+        focal *= fp_res
+    pp_mm = _floats(need("Camera:PrincipalPoint"))
+    dist = _floats(need("Camera:PerspectiveDistortion"))
+    if len(dist) != 5:
+        raise MicaSenseError(f"{path}: PerspectiveDistortion needs 5 values, got {len(dist)}")
+    band_index = int(xmp.get("Camera:RigCameraIndex", -1)) + 1
+    m = re.search(r"_(\d+)\.tiff?$", path.name, re.IGNORECASE)
+    if m:
+        band_index = int(m.group(1))
+
+    utc = None
+    when = exif.get("DateTimeOriginal")
+    if when:
+        utc = dt.datetime.strptime(when, "%Y:%m:%d %H:%M:%S").replace(tzinfo=dt.UTC)
+        sub = str(exif.get("SubsecTime", "")).strip()
+        if sub.isdigit():
+            utc += dt.timedelta(microseconds=round(float("0." + sub) * 1e6))
+    ypr = None
+    if all(k in xmp for k in ("DLS:Yaw", "DLS:Pitch", "DLS:Roll")):
+        ypr = tuple(float(_floats(xmp[k])[0]) for k in ("DLS:Yaw", "DLS:Pitch", "DLS:Roll"))
+    dls = xmp.get("DLS:SpectralIrradiance", xmp.get("Camera:Irradiance"))
+    altitude = _rational(gps["GPSAltitude"]) if "GPSAltitude" in gps else None
+    if altitude is not None and gps.get("GPSAltitudeRef") == 1:
+        altitude = -altitude
+
+    def text(name: str) -> str | None:
+        v = xmp.get(name)
+        return v if isinstance(v, str) else None
+
+    meta = MicaSenseMetadata(
+        path=str(path),
+        band_name=str(need("Camera:BandName")),
+        band_index=band_index,
+        center_wavelength_nm=float(_floats(need("Camera:CentralWavelength"))[0]),
+        fwhm_nm=float(_floats(need("Camera:WavelengthFWHM"))[0]),
+        width=int(raw.shape[1]),
+        height=int(raw.shape[0]),
+        bits_per_sample=int(bits if np.isscalar(bits) else bits[0]),
+        black_level=float(np.mean(black)),
+        exposure_s=float(exposure),
+        iso=iso,
+        radiometric_calibration=(cal[0], cal[1], cal[2]),
+        vignetting_center_px=tuple(_floats(need("Camera:VignettingCenter"))[:2]),
+        vignetting_polynomial=_floats(need("Camera:VignettingPolynomial")),
+        focal_length_px=focal,
+        principal_point_px=(pp_mm[0] * fp_res, pp_mm[1] * fp_res_y),
+        distortion=(dist[0], dist[1], dist[2], dist[3], dist[4]),
+        dls_irradiance_w_m2_nm=float(_floats(dls)[0]) if dls is not None else None,
+        dls_yaw_pitch_roll_rad=ypr,
+        utc_time=utc,
+        latitude_deg=_gps_degrees(gps.get("GPSLatitude"), gps.get("GPSLatitudeRef")),
+        longitude_deg=_gps_degrees(gps.get("GPSLongitude"), gps.get("GPSLongitudeRef")),
+        altitude_m=altitude,
+        capture_id=text("MicaSense:CaptureId"),
+        flight_id=text("MicaSense:FlightId"),
+        dls_serial=text("DLS:Serial"),
+        camera_serial=str(camera_serial) if camera_serial is not None else None,
+    )
+    return MicaSenseImage(raw=raw, metadata=meta)
+
+
+def read_micasense_capture(path: str | Path) -> list[MicaSenseImage]:
+    """Read every band of a capture from any one of its files (``IMG_0000_1.tif``) or its
+    prefix (``IMG_0000``).
+
+    Returns
+    -------
+    list of MicaSenseImage
+        Sorted by band index (file suffix).
+    """
+    path = Path(path)
+    m = re.match(r"^(.*)_\d+\.tiff?$", path.name, re.IGNORECASE)
+    prefix = m.group(1) if m else path.name
+    files = sorted(
+        path.parent.glob(f"{prefix}_*.tif*"),
+        key=lambda f: int(re.search(r"_(\d+)\.tiff?$", f.name, re.IGNORECASE).group(1)),
+    )
+    files = [f for f in files if re.search(r"_(\d+)\.tiff?$", f.name, re.IGNORECASE)]
+    if not files:
+        raise MicaSenseError(f"{path}: no band file {prefix}_N.tif")
+    images = [read_micasense_image(f) for f in files]
+    ids = {im.metadata.capture_id for im in images}
+    if len(ids) > 1:
+        raise MicaSenseError(
+            f"{prefix}: band files belong to different captures {sorted(map(str, ids))}"
+        )
+    return images
+
+
+# --------------------------------------------------------------------------------------
+# Radiometric model (pure)
+# --------------------------------------------------------------------------------------
+
+
+def vignetting(meta: MicaSenseMetadata) -> np.ndarray:
+    """Vignetting correction ``V = 1 / (1 + Σ k_i r^i)`` (float32 H x W, multiplies DN)."""
+    cx, cy = meta.vignetting_center_px
+    x = np.arange(meta.width, dtype=np.float64) - cx
+    y = np.arange(meta.height, dtype=np.float64) - cy
+    r = np.hypot(x[None, :], y[:, None])
+    poly = np.array((*meta.vignetting_polynomial[::-1], 1.0))
+    return (1.0 / np.polyval(poly, r)).astype(np.float32)
+
+
+def row_gradient(meta: MicaSenseMetadata) -> np.ndarray:
+    """Row-gradient correction ``R = 1 / (1 + a2 y / t_e − a3 y)``, float32 (H, 1)."""
+    _, a2, a3 = meta.radiometric_calibration
+    y = np.arange(meta.height, dtype=np.float64)[:, None]
+    return (1.0 / (1.0 + a2 * y / meta.exposure_s - a3 * y)).astype(np.float32)
+
+
+def corrected_dn(raw: np.ndarray, meta: MicaSenseMetadata) -> np.ndarray:
+    """Dark-, vignetting-, row-gradient- and gain-corrected DN ``V R (p − p_BL) / g``
+    (float32 H x W, floored at 0): the DN of the phenofuse linear response of
+    :func:`camera_config`."""
+    p = np.asarray(raw, dtype=np.float32) - np.float32(meta.black_level)
+    out = vignetting(meta) * row_gradient(meta) * p
+    np.maximum(out, 0.0, out=out)
+    out /= np.float32(meta.gain)
+    return out
+
+
+def radiance(raw: np.ndarray, meta: MicaSenseMetadata) -> np.ndarray:
+    """Spectral radiance (W m-2 sr-1 nm-1, float32 H x W) by MicaSense's model."""
+    a1 = meta.radiometric_calibration[0]
+    scale = np.float32(a1 / (meta.exposure_s * 2.0**meta.bits_per_sample))
+    return corrected_dn(raw, meta) * scale
+
+
+def panel_irradiance(mean_radiance: float, panel_reflectance: float) -> float:
+    """Spectral irradiance from a Lambertian panel ``E = π L / ρ`` (W m-2 nm-1)."""
+    return float(np.pi * mean_radiance / panel_reflectance)
+
+
+def camera_matrix(meta: MicaSenseMetadata) -> np.ndarray:
+    """OpenCV 3 x 3 intrinsic matrix (px)."""
+    f = meta.focal_length_px
+    cx, cy = meta.principal_point_px
+    return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+
+def distortion_coefficients(meta: MicaSenseMetadata) -> np.ndarray:
+    """OpenCV distortion vector (k1, k2, p1, p2, k3) from MicaSense's (k1, k2, k3, p1, p2)."""
+    k1, k2, k3, p1, p2 = meta.distortion
+    return np.array([k1, k2, p1, p2, k3])
+
+
+def undistort(image: np.ndarray, meta: MicaSenseMetadata) -> np.ndarray:
+    """Undistort a band image as MicaSense does (``getOptimalNewCameraMatrix`` with alpha 1,
+    bilinear ``cv2.remap``); same dtype as the input."""
+    size = (meta.width, meta.height)
+    k = camera_matrix(meta)
+    d = distortion_coefficients(meta)
+    new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, size, 1)
+    map1, map2 = cv2.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
+    return cv2.remap(np.asarray(image), map1, map2, cv2.INTER_LINEAR)
+
+
+def camera_config(meta: MicaSenseMetadata) -> CameraConfig:
+    """A ``rig.toml`` mono camera for this band, to use with :func:`corrected_dn`.
+
+    The response is linear, ``c1 = 2^bits / (a1 · FWHM)`` (DN per J m-2 of band exposure);
+    the pose is left at the origin (register the bands before fusing them).
+    """
+    a1 = meta.radiometric_calibration[0]
+    k1, k2, k3, p1, p2 = meta.distortion
+    cx, cy = meta.principal_point_px
+    return CameraConfig(
+        kind="mono",
+        width=meta.width,
+        height=meta.height,
+        bit_depth=meta.bits_per_sample,
+        fx=meta.focal_length_px,
+        fy=meta.focal_length_px,
+        cx=cx,
+        cy=cy,
+        distortion=[k1, k2, p1, p2, k3],
+        band_nm=meta.center_wavelength_nm,
+        bandwidth_nm=meta.fwhm_nm,
+        response_model="linear",
+        response_coefficients=[2.0**meta.bits_per_sample / (a1 * meta.fwhm_nm)],
+    )
