@@ -87,7 +87,9 @@ class CameraConfig(Section):
     fy: float | None = field(
         None, description="Focal length along y; derived from vfov_deg when absent", unit="px", gt=0
     )
-    cx: float | None = field(None, description="Principal point x; width / 2 when absent", unit="px")
+    cx: float | None = field(
+        None, description="Principal point x; width / 2 when absent", unit="px"
+    )
     cy: float | None = field(
         None, description="Principal point y; height / 2 when absent", unit="px"
     )
@@ -96,10 +98,18 @@ class CameraConfig(Section):
         description="OpenCV distortion coefficients k1 k2 p1 p2 k3 [k4 k5 k6 ...]",
     )
     hfov_deg: float | None = field(
-        None, description="Horizontal field of view; derived from fx when absent", unit="deg", gt=0, lt=180
+        None,
+        description="Horizontal field of view; derived from fx when absent",
+        unit="deg",
+        gt=0,
+        lt=180,
     )
     vfov_deg: float | None = field(
-        None, description="Vertical field of view; derived from fy when absent", unit="deg", gt=0, lt=180
+        None,
+        description="Vertical field of view; derived from fy when absent",
+        unit="deg",
+        gt=0,
+        lt=180,
     )
     band_nm: float | None = field(
         None, description="Centre wavelength of a mono camera's filter", unit="nm", gt=0
@@ -144,7 +154,8 @@ class CameraConfig(Section):
     def _distortion_length(cls, value: list[float]) -> list[float]:
         if len(value) not in (4, 5, 8, 12, 14):
             raise ValueError(
-                f"expected 4, 5, 8, 12 or 14 OpenCV coefficients (k1 k2 p1 p2 k3 ...), got {len(value)}"
+                f"expected 4, 5, 8, 12 or 14 OpenCV coefficients (k1 k2 p1 p2 k3 ...), "
+                f"got {len(value)}"
             )
         return value
 
@@ -314,10 +325,17 @@ class PanelTarget(Section):
         max_length=2,
     )
     size_mm: list[float] = field(
-        description="Target width (along x) and height (along y)", unit="mm", min_length=2, max_length=2
+        description="Target width (along x) and height (along y)",
+        unit="mm",
+        min_length=2,
+        max_length=2,
     )
-    wavelength_nm: list[float] = field(description="Wavelengths of the reflectance spectrum", unit="nm")
-    reflectance: list[float] = field(description="Hemispherical reflectance (0-1) at those wavelengths")
+    wavelength_nm: list[float] = field(
+        description="Wavelengths of the reflectance spectrum", unit="nm"
+    )
+    reflectance: list[float] = field(
+        description="Hemispherical reflectance (0-1) at those wavelengths"
+    )
 
     @model_validator(mode="after")
     def _same_length(self) -> PanelTarget:
@@ -336,7 +354,8 @@ class PanelConfig(Section):
         "dark_grey", description="Target used for the per-date BRF correction (SPEC §5)"
     )
     targets: dict[str, PanelTarget] = field(
-        default_factory=dict, description="Targets keyed by name (black, dark_grey, light_grey, white)"
+        default_factory=dict,
+        description="Targets keyed by name (black, dark_grey, light_grey, white)",
     )
 
     @classmethod
@@ -409,7 +428,8 @@ class QcParams(Section):
 
     saturated_fraction_max: float = field(
         0.02,
-        description="Largest share of pixels at the maximum DN before an image is flagged saturated",
+        description="Largest share of pixels at the maximum DN before an image is flagged "
+        "saturated",
         ge=0,
         le=1,
     )
@@ -438,7 +458,10 @@ class PlantMaskParams(Section):
     )
     histogram_bins: int = field(256, description="Number of histogram bins over full scale", ge=16)
     histogram_smoothing: float = field(
-        2.0, description="Gaussian smoothing of the histogram before the minimum search", unit="bins", ge=0
+        2.0,
+        description="Gaussian smoothing of the histogram before the minimum search",
+        unit="bins",
+        ge=0,
     )
     exr_threshold: float = field(
         0.05, description="RGB pixels with Excess Red 1.4 r - g below this are plant", ge=-1, le=1
@@ -448,8 +471,8 @@ class PlantMaskParams(Section):
 class CampaignConfig(Section):
     """``campaign.toml``: the one configuration file of a campaign run."""
 
-    campaign: CampaignInfo
-    site: SiteConfig
+    campaign: CampaignInfo = field(description="Campaign name and description")
+    site: SiteConfig = field(description="Where the trial is")
     paths: PathsConfig = field(default_factory=PathsConfig, description="Input and output paths")
     processing: ProcessingConfig = field(
         default_factory=ProcessingConfig, description="Executor and progress options"

@@ -1,0 +1,39 @@
+# phenofuse — `make help` lists the targets.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.setup-stamp
+DEMO_DIR ?= demo
+
+.DEFAULT_GOAL := help
+
+help: ## Show this help
+	@grep -hE '^[a-z][a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
+	  awk 'BEGIN {FS = ":.*## "}; {printf "  make %-8s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP) ## Create .venv and install phenofuse with its dev extras (idempotent)
+
+demo: setup ## Make a small example campaign, run the pipeline on it, say where results are
+	$(BIN)/python -m phenofuse.demo $(DEMO_DIR)
+
+test: setup ## Run the test suite
+	$(BIN)/python -m pytest
+
+bench: setup ## Run the benchmarks (speed ratios measured in one run)
+	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+
+lint: setup ## Lint and check formatting with ruff
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+
+clean: ## Remove the virtual environment, caches and demo output
+	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache
+
+.PHONY: help setup demo test bench lint clean

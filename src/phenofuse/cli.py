@@ -1,0 +1,178 @@
+"""The ``phenofuse`` command line."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+import phenofuse
+
+app = typer.Typer(
+    name="phenofuse",
+    help="Close-range multi-sensor wheat phenotyping: from field captures to organ traits.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+config_app = typer.Typer(help="Inspect the configuration format.", no_args_is_help=True)
+app.add_typer(config_app, name="config")
+
+out = Console()
+err = Console(stderr=True)
+
+CampaignArg = Annotated[
+    Path, typer.Argument(help="campaign.toml of the campaign", show_default=False)
+]
+
+
+def _models():
+    from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
+
+    return {"campaign": CampaignConfig, "rig": RigConfig, "panel": PanelConfig}
+
+
+FileOpt = Annotated[str, typer.Option("--file", "-f", help="Which file: campaign, rig or panel")]
+
+
+@app.command()
+def version() -> None:
+    """Print the phenofuse version."""
+    out.print(phenofuse.__version__)
+
+
+@config_app.command("schema")
+def config_schema(file: FileOpt = "campaign") -> None:
+    """Print the JSON Schema of campaign.toml, rig.toml or panel.toml."""
+    models = _models()
+    if file not in models:
+        err.print(f"[red]error[/]: --file must be one of {', '.join(models)}")
+        raise typer.Exit(2)
+    print(json.dumps(models[file].model_json_schema(), indent=2))
+
+
+@config_app.command("defaults")
+def config_defaults(file: FileOpt = "campaign") -> None:
+    """Print every field with its default, unit and description."""
+    from phenofuse.config import iter_fields
+
+    models = _models()
+    if file not in models:
+        err.print(f"[red]error[/]: --file must be one of {', '.join(models)}")
+        raise typer.Exit(2)
+    table = Table(title=f"{file}.toml", show_lines=False)
+    for col in ("key", "default", "unit", "description"):
+        table.add_column(col, overflow="fold")
+    for key, default, unit, desc in iter_fields(models[file]):
+        table.add_row(key, "" if default == "" else json.dumps(default, default=str), unit, desc)
+    Console(width=160).print(table)
+
+
+@app.command()
+def validate(
+    campaign: CampaignArg,
+    images: Annotated[bool, typer.Option(help="Read image headers to check sizes")] = True,
+) -> None:
+    """Check a campaign (TOML, paths, manifest, images, tables); exit code 2 on errors."""
+    from phenofuse.validate import validate_campaign
+
+    report = validate_campaign(campaign, check_images=images)
+    for p in sorted(report.problems, key=lambda p: (p.severity != "error", p.file)):
+        colour = "red" if p.severity == "error" else "yellow"
+        err.print(
+            f"[{colour}]{p.severity}[/]: {p.file}"
+            + (f" [bold]\\[{p.where}][/]" if p.where else "")
+            + f": {p.message}",
+            highlight=False,
+        )
+    n_e, n_w = len(report.errors), len(report.warnings)
+    if n_e:
+        err.print(f"[red]{n_e} error(s)[/], {n_w} warning(s)")
+        raise typer.Exit(2)
+    err.print(f"[green]ok[/]: no error, {n_w} warning(s)")
+
+
+@app.command()
+def steps() -> None:
+    """List the pipeline steps in execution order."""
+    from phenofuse.pipeline.steps import STEPS
+
+    table = Table()
+    for col in ("step", "sensors", "needs", "config", "outputs", "description"):
+        table.add_column(col, overflow="fold")
+    for s in STEPS:
+        sensors = " or ".join("+".join(a) for a in s.sensors) or "-"
+        table.add_row(
+            s.name,
+            sensors,
+            ",".join(s.needs) or "-",
+            s.section or "-",
+            ",".join(s.outputs) or "-",
+            s.description,
+        )
+    Console(width=160).print(table)
+
+
+@app.command()
+def run(
+    campaign: CampaignArg,
+    workers: Annotated[
+        int | None, typer.Option("--workers", "-j", help="Local worker processes [default: cores]")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786")
+    ] = None,
+    only: Annotated[
+        list[str] | None, typer.Option("--only", help="Only (re)compute this step (repeatable)")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Recompute cached results")] = False,
+    progress: Annotated[bool | None, typer.Option(help="Show the progress bar")] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
+) -> None:
+    """Run the pipeline on a campaign and write results/ (DuckDB, traits, rasters, log)."""
+    from phenofuse.pipeline.runner import CampaignInvalid, run_campaign
+
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING)
+    try:
+        summary = run_campaign(
+            campaign,
+            workers=workers,
+            scheduler=scheduler,
+            only=only,
+            force=force,
+            progress=progress,
+            console=err,
+        )
+    except CampaignInvalid as exc:
+        for p in exc.report.errors:
+            err.print(f"[red]error[/]: {p}", highlight=False)
+        err.print("fix these problems (see 'phenofuse validate') and run again")
+        raise typer.Exit(2) from exc
+    except KeyError as exc:
+        err.print(f"[red]error[/]: {exc.args[0]}")
+        raise typer.Exit(2) from exc
+    c = summary.status_counts
+    err.print(
+        f"{summary.n_captures} captures: {c.get('ok', 0)} ok, {c.get('partial', 0)} partial, "
+        f"{c.get('failed', 0)} failed, {c.get('nothing_to_do', 0)} with nothing to do; "
+        f"steps computed {summary.step_counts.get('computed', 0)}, "
+        f"cached {summary.step_counts.get('cached', 0)} ({summary.duration_s:.1f} s)"
+    )
+    o = summary.output_dir
+    err.print(
+        f"results: {o / 'results.duckdb'}\ntraits:  {o / 'traits.parquet'}, "
+        f"{o / 'traits.csv'}\nrasters: {o / 'captures'}\nlog:     {o / 'run.log'}"
+    )
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,208 @@
+"""Reading and writing image rasters (TIFF), atomically, with clear errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tifffile
+
+
+class InputError(Exception):
+    """A problem with one input of one capture: the capture gets a ``qc`` reason.
+
+    Parameters
+    ----------
+    reason
+        Short machine-readable reason, ``<what>:<sensor>`` (e.g. ``unreadable:ms800``).
+    message
+        One sentence for a person: names the file and the fix.
+    """
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+        self.message = message
+
+
+def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
+    """Read a TIFF at its native bit depth.
+
+    Parameters
+    ----------
+    path
+        TIFF file.
+    sensor
+        Sensor name, used in the error reason.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``H x W`` or ``H x W x C`` array, dtype as stored.
+
+    Raises
+    ------
+    InputError
+        ``missing:<sensor>`` when the file does not exist, ``unreadable:<sensor>`` when it is
+        not a readable TIFF.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(
+            f"missing:{sensor}",
+            f"{path}: image file not found (fix the path in captures.csv or leave the cell empty)",
+        )
+    try:
+        arr = tifffile.imread(path)
+    except Exception as exc:  # tifffile raises many types for corrupt files
+        raise InputError(
+            f"unreadable:{sensor}", f"{path}: not a readable TIFF ({type(exc).__name__}: {exc})"
+        ) from exc
+    if arr.ndim < 2 or arr.size == 0:
+        raise InputError(
+            f"unreadable:{sensor}",
+            f"{path}: TIFF holds no image (shape {arr.shape}); corrupt file?",
+        )
+    if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
+        arr = np.moveaxis(arr, 0, -1)  # planar RGB -> H x W x C
+    return arr
+
+
+def image_shape(path: str | Path) -> tuple[int, ...]:
+    """Shape of the first page of a TIFF without reading the pixels."""
+    with tifffile.TiffFile(path) as tif:
+        return tuple(tif.series[0].shape)
+
+
+def _atomic_target(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+
+
+def write_tiff(
+    path: str | Path,
+    data: np.ndarray | Sequence[np.ndarray],
+    metadata: dict[str, Any] | None = None,
+) -> Path:
+    """Write a TIFF atomically (temporary file + rename).
+
+    Parameters
+    ----------
+    path
+        Destination.
+    data
+        One array, or a sequence of 2-D arrays written as pages (e.g. one page per band).
+    metadata
+        Optional JSON-serialisable dict stored in the ImageDescription tag.
+    """
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    os.close(fd)
+    try:
+        desc = json.dumps(metadata) if metadata else None
+        if isinstance(data, np.ndarray):
+            tifffile.imwrite(tmp, data, description=desc, compression="zlib")
+        else:
+            with tifffile.TiffWriter(tmp) as tw:
+                for i, page in enumerate(data):
+                    tw.write(
+                        np.asarray(page), description=desc if i == 0 else None, compression="zlib"
+                    )
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write a text file atomically."""
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Write JSON atomically (indented, UTF-8)."""
+    return write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def image_issues(
+    image: np.ndarray,
+    max_dn: float | None,
+    sensor: str,
+    saturated_fraction_max: float = 0.02,
+    black_fraction_max: float = 0.01,
+) -> list[tuple[str, str]]:
+    """Sanity checks of one sensor image.
+
+    Parameters
+    ----------
+    image
+        The raw image.
+    max_dn
+        Saturation level (``2**bit_depth - 1``), None for float images (thermal, °C).
+    sensor
+        Sensor name (used in the reasons).
+    saturated_fraction_max
+        Largest share of pixels at ``max_dn`` before the image is flagged saturated.
+    black_fraction_max
+        Flag the image black when its 99.9th percentile is below this share of full scale.
+
+    Returns
+    -------
+    list of (reason, message)
+        Empty when the image looks usable. Reasons: ``black:<sensor>``,
+        ``saturated:<sensor>``, ``nonfinite:<sensor>``.
+    """
+    issues: list[tuple[str, str]] = []
+    arr = np.asarray(image)
+    if max_dn is None:
+        finite = np.isfinite(arr)
+        share = 1.0 - float(finite.mean()) if arr.size else 1.0
+        if share > 0.5:
+            issues.append(
+                (f"nonfinite:{sensor}", f"{share:.0%} of the {sensor} pixels are NaN/inf")
+            )
+        elif finite.any() and float(np.nanstd(arr[finite])) == 0.0:
+            issues.append((f"black:{sensor}", f"the {sensor} image is constant"))
+        return issues
+    sub = arr[::4, ::4] if arr.size > 1_000_000 else arr
+    p999 = float(np.percentile(sub, 99.9))
+    if p999 <= black_fraction_max * max_dn:
+        issues.append(
+            (f"black:{sensor}", f"the {sensor} image is black (99.9th percentile {p999:g} DN)")
+        )
+        return issues
+    sat = float(np.mean(sub >= max_dn))
+    if sat > saturated_fraction_max:
+        issues.append(
+            (
+                f"saturated:{sensor}",
+                f"{sat:.1%} of the {sensor} pixels are saturated (> {saturated_fraction_max:.1%}): "
+                "shorten the exposure",
+            )
+        )
+    return issues

@@ -1,0 +1,87 @@
+"""Reading the campaign's CSV tables (manifest, plots, weather, references)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from pathlib import Path
+
+import pandas as pd
+
+#: Columns every ``captures.csv`` must have (besides one column per sensor).
+CAPTURE_COLUMNS = ("capture_id", "plot_id", "time", "kind")
+#: Optional manifest columns known to phenofuse.
+CAPTURE_OPTIONAL = ("ils",)
+PLOT_COLUMNS = ("plot_id", "trial", "block", "treatment")
+PLOT_OPTIONAL = ("sowing_date", "variety")
+WEATHER_COLUMNS = (
+    "time",
+    "air_temperature_c",
+    "relative_humidity_pct",
+    "wind_speed_m_s",
+    "sw_direct_w_m2",
+    "sw_diffuse_w_m2",
+    "precipitation_mm",
+)
+REFERENCE_COLUMNS = ("plot_id", "date", "variable", "value", "unit")
+
+
+class TableError(Exception):
+    """A CSV table cannot be read at all (message names the file)."""
+
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """Read a CSV file as strings (no type guessing, empty cells as ``""``).
+
+    Column names and cells are stripped of surrounding white space.
+
+    Raises
+    ------
+    TableError
+        When the file is missing, empty or not parseable as CSV.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TableError(f"{path}: file not found")
+    try:
+        df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    except pd.errors.EmptyDataError as exc:
+        raise TableError(f"{path}: the file is empty (expected a header line)") from exc
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise TableError(f"{path}: not a valid CSV file ({exc})") from exc
+    df.columns = [str(c).strip() for c in df.columns]
+    return df.apply(lambda col: col.str.strip())
+
+
+def parse_time(value: str) -> datetime:
+    """Parse an ISO 8601 time that carries a UTC offset.
+
+    Raises
+    ------
+    ValueError
+        With the expected format, when the value is empty, malformed or has no offset.
+    """
+    if not value:
+        raise ValueError(
+            "empty time (expected ISO 8601 with offset, e.g. 2021-05-04T11:32:00+02:00)"
+        )
+    try:
+        t = datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError as exc:
+        raise ValueError(
+            f"{value!r} is not an ISO 8601 time (expected e.g. 2021-05-04T11:32:00+02:00)"
+        ) from exc
+    if t.tzinfo is None or t.utcoffset() is None:
+        raise ValueError(f"{value!r} has no UTC offset (write e.g. {value}+02:00)")
+    return t
+
+
+def parse_float(value: str) -> float | None:
+    """Parse a number cell; ``""`` gives ``None``; raises ValueError otherwise."""
+    if value == "":
+        return None
+    return float(value)
+
+
+def line_of(index: int) -> int:
+    """File line number of a data row (header is line 1)."""
+    return int(index) + 2

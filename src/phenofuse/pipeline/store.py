@@ -1,0 +1,216 @@
+"""The results store: DuckDB is the source of truth; Parquet/CSV are exports.
+
+Tables (``results/results.duckdb``)
+-----------------------------------
+``captures``  one row per capture: plot, time, kind, sensors, status, qc summary, last run.
+``traits``    long format ``capture_id, plot_id, time, organ, trait, value, unit, qc, method,
+              step`` — every value is a trait / method / scale (unit) record.
+``qc``        every problem met: capture, step, reason, message, severity.
+``runs``      one row per ``phenofuse run``: times, version, configuration hash, counts.
+
+Every capture is written in one transaction, so a killed run loses nothing it recorded.
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+
+import duckdb
+import pandas as pd
+
+from phenofuse.pipeline.worker import CaptureResult
+
+TRAIT_COLUMNS = [
+    "capture_id",
+    "plot_id",
+    "time",
+    "organ",
+    "trait",
+    "value",
+    "unit",
+    "qc",
+    "method",
+    "step",
+]
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS captures (
+    capture_id VARCHAR PRIMARY KEY, plot_id VARCHAR, time TIMESTAMPTZ, kind VARCHAR,
+    sensors VARCHAR, status VARCHAR, qc VARCHAR, run_id VARCHAR, duration_s DOUBLE,
+    updated_at TIMESTAMPTZ);
+CREATE TABLE IF NOT EXISTS traits (
+    capture_id VARCHAR, plot_id VARCHAR, time TIMESTAMPTZ, organ VARCHAR, trait VARCHAR,
+    value DOUBLE, unit VARCHAR, qc VARCHAR, method VARCHAR, step VARCHAR);
+CREATE TABLE IF NOT EXISTS qc (
+    capture_id VARCHAR, step VARCHAR, reason VARCHAR, message VARCHAR, severity VARCHAR,
+    run_id VARCHAR);
+CREATE TABLE IF NOT EXISTS runs (
+    run_id VARCHAR PRIMARY KEY, started_at TIMESTAMPTZ, finished_at TIMESTAMPTZ,
+    status VARCHAR, phenofuse_version VARCHAR, config_path VARCHAR, config_hash VARCHAR,
+    executor VARCHAR, workers INTEGER, n_captures INTEGER, n_ok INTEGER, n_partial INTEGER,
+    n_failed INTEGER, n_steps_computed INTEGER, n_steps_cached INTEGER);
+"""
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+class Store:
+    """Open (creating if needed) the DuckDB results database of a campaign.
+
+    Parameters
+    ----------
+    path
+        ``results/results.duckdb``.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.con = duckdb.connect(str(self.path))
+        self.con.execute("SET TimeZone = 'UTC'")
+        self.con.execute(SCHEMA)
+
+    def close(self) -> None:
+        self.con.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- runs
+    def start_run(
+        self,
+        run_id: str,
+        version: str,
+        config_path: str,
+        config_hash: str,
+        executor: str,
+        workers: int,
+        n_captures: int,
+    ) -> None:
+        self.con.execute(
+            "INSERT INTO runs (run_id, started_at, status, phenofuse_version, config_path, "
+            "config_hash, executor, workers, n_captures) "
+            "VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
+            [run_id, _now(), version, config_path, config_hash, executor, workers, n_captures],
+        )
+
+    def finish_run(self, run_id: str, status: str, counts: dict[str, int]) -> None:
+        self.con.execute(
+            "UPDATE runs SET finished_at = ?, status = ?, n_ok = ?, n_partial = ?, n_failed = ?, "
+            "n_steps_computed = ?, n_steps_cached = ? WHERE run_id = ?",
+            [
+                _now(),
+                status,
+                counts.get("ok", 0),
+                counts.get("partial", 0),
+                counts.get("failed", 0),
+                counts.get("computed", 0),
+                counts.get("cached", 0),
+                run_id,
+            ],
+        )
+
+    # ------------------------------------------------------------ captures
+    def keep_only(self, capture_ids: list[str]) -> None:
+        """Drop rows of captures that are no longer in the manifest."""
+        ids = pd.DataFrame({"capture_id": capture_ids})
+        self.con.register("current_ids", ids)
+        for table in ("traits", "qc", "captures"):
+            self.con.execute(
+                f"DELETE FROM {table} WHERE capture_id NOT IN (SELECT capture_id FROM current_ids)"
+            )
+        self.con.unregister("current_ids")
+
+    def record(self, result: CaptureResult, run_id: str) -> None:
+        """Replace everything stored about one capture, in one transaction."""
+        traits = pd.DataFrame(result.traits, columns=TRAIT_COLUMNS)
+        qc = pd.DataFrame(
+            result.qc, columns=["capture_id", "step", "reason", "message", "severity"]
+        )
+        qc["run_id"] = run_id
+        summary = ";".join(sorted({q["reason"] for q in result.qc}))
+        con = self.con
+        con.execute("BEGIN TRANSACTION")
+        try:
+            for table in ("traits", "qc", "captures"):
+                con.execute(f"DELETE FROM {table} WHERE capture_id = ?", [result.capture_id])
+            con.execute(
+                "INSERT INTO captures VALUES (?, ?, CAST(? AS TIMESTAMPTZ), ?, ?, ?, ?, ?, ?, ?)",
+                [
+                    result.capture_id,
+                    result.plot_id,
+                    result.time,
+                    result.kind,
+                    ",".join(result.sensors),
+                    result.status,
+                    summary,
+                    run_id,
+                    result.duration_s,
+                    _now(),
+                ],
+            )
+            if len(traits):
+                con.register("new_traits", traits)
+                con.execute(
+                    "INSERT INTO traits SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
+                    "organ, trait, CAST(value AS DOUBLE), unit, qc, method, step FROM new_traits"
+                )
+                con.unregister("new_traits")
+            if len(qc):
+                con.register("new_qc", qc)
+                con.execute(
+                    "INSERT INTO qc SELECT capture_id, step, reason, message, severity, "
+                    "run_id FROM new_qc"
+                )
+                con.unregister("new_qc")
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+
+    def record_rejected_row(self, capture_id: str, reason: str, message: str, run_id: str) -> None:
+        """A manifest row that could not become a capture (no usable id or time)."""
+        self.con.execute("DELETE FROM qc WHERE capture_id = ? AND step = 'manifest'", [capture_id])
+        self.con.execute(
+            "INSERT INTO qc VALUES (?, 'manifest', ?, ?, 'error', ?)",
+            [capture_id, reason, message, run_id],
+        )
+
+    # ------------------------------------------------------------- exports
+    def traits_frame(self) -> pd.DataFrame:
+        """The trait table, sorted (capture, organ, trait)."""
+        return self.con.execute("SELECT * FROM traits ORDER BY capture_id, organ, trait, step").df()
+
+    def export(self, output_dir: str | Path, timezone: str = "UTC") -> dict[str, Path]:
+        """Write ``traits.parquet``, ``traits.csv`` and ``plots.parquet`` atomically.
+
+        ``plots.parquet`` holds per plot, date (local to the site) and trait the median
+        over captures, the number of captures and the number of flagged values.
+        """
+        out = Path(output_dir)
+        paths = {}
+        query = "SELECT * FROM traits ORDER BY capture_id, organ, trait, step"
+        for name, fmt in (("traits.parquet", "PARQUET"), ("traits.csv", "CSV, HEADER")):
+            target = out / name
+            tmp = out / f".{name}.tmp"
+            self.con.execute(f"COPY ({query}) TO '{tmp}' (FORMAT {fmt})")
+            os.replace(tmp, target)
+            paths[name] = target
+        plots_q = f"""
+            SELECT plot_id, CAST(timezone('{timezone}', time) AS DATE) AS date, organ, trait,
+                   unit, median(value) AS value, count(*) AS n_captures,
+                   count(*) FILTER (WHERE qc <> '') AS n_flagged
+            FROM traits WHERE plot_id <> ''
+            GROUP BY ALL ORDER BY plot_id, date, organ, trait"""
+        tmp = out / ".plots.parquet.tmp"
+        self.con.execute(f"COPY ({plots_q}) TO '{tmp}' (FORMAT PARQUET)")
+        os.replace(tmp, out / "plots.parquet")
+        paths["plots.parquet"] = out / "plots.parquet"
+        return paths

@@ -1,0 +1,187 @@
+"""The campaign runner: bad inputs, caching, kill/resume, Dask, step selection."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pytest
+
+from phenofuse.examples import tiny_campaign
+from phenofuse.io.images import write_tiff
+from phenofuse.pipeline.runner import CampaignInvalid, run_campaign
+
+
+def _traits(out: Path) -> pd.DataFrame:
+    return (
+        pd.read_parquet(out / "traits.parquet")
+        .sort_values(["capture_id", "organ", "trait"])
+        .reset_index(drop=True)
+    )
+
+
+def _edit_manifest(campaign: Path, capture_id: str, column: str, value: str) -> None:
+    df = pd.read_csv(campaign.parent / "captures.csv", dtype=str, keep_default_na=False)
+    df.loc[df.capture_id == capture_id, column] = value
+    df.to_csv(campaign.parent / "captures.csv", index=False)
+
+
+@pytest.fixture
+def campaign10(tmp_path) -> Path:
+    return tiny_campaign(tmp_path / "c10", n_captures=10, n_plots=5, seed=3)
+
+
+def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
+    root = campaign10.parent
+    (root / "images" / "C003_ms800.tif").write_bytes(b"II*\x00 this is not a tiff")  # corrupt
+    (root / "images" / "C005_rgb_left.tif").unlink()  # missing sensor file
+    write_tiff(root / "images" / "C007_ms800.tif", np.zeros((128, 160), np.uint16))  # black
+    _edit_manifest(campaign10, "C009", "ms800", "")  # RGB pair only (2018 set-up)
+    summary = run_campaign(campaign10, workers=1, progress=False)
+    out = summary.output_dir
+    assert summary.n_captures == 10
+    con = duckdb.connect(str(out / "results.duckdb"), read_only=True)
+    caps = con.execute("SELECT capture_id, status, qc FROM captures ORDER BY 1").df()
+    assert len(caps) == 10 and set(caps.status) == {"ok"}
+    flagged = dict(zip(caps.capture_id, caps.qc, strict=True))
+    assert flagged.pop("C003") == "unreadable:ms800"
+    assert flagged.pop("C005") == "missing:rgb_left"
+    assert flagged.pop("C007") == "black:ms800"
+    assert set(flagged.values()) == {""}, flagged
+    qc = con.execute("SELECT * FROM qc WHERE capture_id = 'C003'").df()
+    assert "C003_ms800.tif" in qc.message.iloc[0]  # the message names the file
+    traits = _traits(out)
+    pr = traits[traits.trait == "plant_ratio"].set_index("capture_id")
+    assert len(pr) == 10  # nothing lost: every capture degraded to what it still has
+    assert pr.loc["C003", "qc"] == "unreadable:ms800"
+    assert pr.loc["C009", "method"].startswith("excess_red_lt")  # RGB-only capture
+    assert pr.loc["C001", "method"].startswith("nir_first_histogram_minimum")
+    # accuracy against the truth of the synthetic scene (noise-free contrast: ~exact)
+    truth = pd.read_csv(campaign10.parent / "truth" / "plant_ratio.csv").set_index("capture_id")
+    err = (pr["value"] - truth["plant_ratio"]).abs()
+    assert err.max() < 0.01, err
+    assert "green_ratio" not in set(traits[traits.capture_id == "C005"].trait)
+    # per-capture rasters and frame
+    frame = json.loads((out / "captures" / "C009" / "frame.json").read_text())
+    assert frame == {"reference": "rgb_left", "crop": [0, 0, 160, 128]}
+    assert (out / "captures" / "C001" / "labels.tif").is_file()
+    csv = pd.read_csv(out / "traits.csv", keep_default_na=False)
+    assert list(csv.columns[:8]) == [
+        "capture_id",
+        "plot_id",
+        "time",
+        "organ",
+        "trait",
+        "value",
+        "unit",
+        "qc",
+    ]
+    assert len(csv) == len(traits)
+
+
+def test_a_capture_with_no_usable_sensor_fails_alone(campaign10):
+    root = campaign10.parent
+    (root / "images" / "C002_ms800.tif").write_bytes(b"garbage")
+    (root / "images" / "C002_rgb_left.tif").write_bytes(b"garbage")
+    summary = run_campaign(campaign10, workers=1, progress=False)
+    assert summary.status_counts == {"ok": 9, "failed": 1}
+    assert "C002" not in set(_traits(summary.output_dir).capture_id)
+
+
+def test_rerun_uses_the_cache_and_force_recomputes(campaign10):
+    first = run_campaign(campaign10, workers=1, progress=False)
+    assert first.step_counts == {"computed": 10}
+    again = run_campaign(campaign10, workers=1, progress=False)
+    assert again.step_counts == {"cached": 10}
+    pd.testing.assert_frame_equal(_traits(first.output_dir), _traits(again.output_dir))
+    forced = run_campaign(campaign10, workers=1, progress=False, force=True, only=["plant"])
+    assert forced.step_counts == {"computed": 10}
+    # a changed parameter invalidates the cache
+    text = campaign10.read_text() + "\n[plant]\nexr_threshold = 0.02\n"
+    campaign10.write_text(text)
+    changed = run_campaign(campaign10, workers=1, progress=False)
+    assert changed.step_counts == {"computed": 10}
+    # a changed input invalidates only its capture
+    write_tiff(
+        campaign10.parent / "images" / "C004_ms800.tif",
+        np.full((128, 160), 300, np.uint16) + np.eye(128, 160, dtype=np.uint16) * 500,
+    )
+    one = run_campaign(campaign10, workers=1, progress=False)
+    assert one.step_counts == {"computed": 1, "cached": 9}
+    with pytest.raises(KeyError, match="unknown step 'plnt'"):
+        run_campaign(campaign10, workers=1, progress=False, only=["plnt"])
+
+
+def test_invalid_configuration_stops_before_work(campaign10):
+    campaign10.write_text(campaign10.read_text().replace("latitude = 50.551", "latitude = 99"))
+    with pytest.raises(CampaignInvalid, match="site.latitude"):
+        run_campaign(campaign10, workers=1, progress=False)
+
+
+def test_killed_run_resumes_without_recomputing(tmp_path):
+    campaign = tiny_campaign(tmp_path / "kill", n_captures=40, n_plots=4, seed=5, size=(256, 320))
+    reference = tmp_path / "ref"
+    shutil.copytree(campaign.parent, reference)
+    log = campaign.parent / "results" / "run.log"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "phenofuse.cli", "run", str(campaign), "-j", "1", "--no-progress"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+    deadline = time.monotonic() + 120
+    done = 0
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists():
+            done = log.read_text().count('"capture_done"')
+            if done >= 5:
+                break
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    markers = {
+        p.parent.parent.name
+        for p in (campaign.parent / "results" / "captures").glob("*/.steps/plant.json")
+    }
+    assert 5 <= len(markers) < 40, f"kill came too late or too early ({len(markers)} done)"
+    resumed = run_campaign(campaign, workers=1, progress=False)
+    recomputed = {r.capture_id for r in resumed.results if r.computed}
+    assert not (recomputed & markers), "a finished capture was recomputed"
+    assert recomputed == {f"C{i:03d}" for i in range(1, 41)} - markers
+    clean = run_campaign(reference / "campaign.toml", workers=1, progress=False)
+    pd.testing.assert_frame_equal(_traits(resumed.output_dir), _traits(clean.output_dir))
+    # the log of the resumed run says which captures came from the cache
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    last_run = events[-1]["run_id"]
+    cached = {
+        e["capture_id"]
+        for e in events
+        if e["run_id"] == last_run and e["event"] == "step" and e["cached"]
+    }
+    assert cached == markers
+
+
+def test_local_pool_and_dask_give_the_same_table(tmp_path):
+    from distributed import LocalCluster
+
+    campaign = tiny_campaign(tmp_path / "a", n_captures=8, n_plots=4, seed=9)
+    shutil.copytree(campaign.parent, tmp_path / "b")
+    local = run_campaign(campaign, workers=2, progress=False)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        dask = run_campaign(
+            tmp_path / "b" / "campaign.toml", scheduler=cluster.scheduler_address, progress=False
+        )
+    assert dask.step_counts == {"computed": 8}
+    pd.testing.assert_frame_equal(_traits(local.output_dir), _traits(dask.output_dir))

@@ -1,0 +1,56 @@
+"""Plant masks against known truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phenofuse.examples import render_nir, render_rgb, synthetic_scene
+from phenofuse.segment.plant import (
+    excess_red,
+    exr_plant_mask,
+    first_histogram_minimum,
+    nir_plant_mask,
+)
+
+
+def _iou(a, b):
+    return (a & b).sum() / (a | b).sum()
+
+
+def test_first_minimum_lies_between_the_modes():
+    rng = np.random.default_rng(0)
+    soil = rng.normal(100, 15, 60_000)  # 10-bit DN
+    leaf = rng.normal(560, 60, 40_000)
+    img = np.clip(np.concatenate([soil, leaf]), 0, 1023).reshape(200, 500)
+    t = first_histogram_minimum(img, 1023, (20, 60))
+    assert t.method == "first_minimum"
+    # the valley of two Gaussians lies well between their means
+    assert 150 < t.value < 240
+
+
+def test_no_minimum_falls_back_to_otsu():
+    # soil only: the histogram rises monotonically through the 80-240 DN search window
+    img = np.random.default_rng(0).normal(400, 40, (200, 200))
+    t = first_histogram_minimum(img, 1023, (20, 60))
+    assert t.method == "otsu_fallback"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nir_and_exr_masks_recover_truth(seed):
+    rng = np.random.default_rng(seed)
+    truth = synthetic_scene((256, 320), cover=0.4, rng=rng)
+    nir_mask, _ = nir_plant_mask(render_nir(truth, rng), 1023)
+    rgb_mask = exr_plant_mask(render_rgb(truth, rng), 0.05)
+    # noise is small against the soil/leaf contrast: masks are near-perfect
+    assert _iou(nir_mask, truth) > 0.99
+    assert _iou(rgb_mask, truth) > 0.99
+
+
+def test_excess_red_values():
+    rgb = np.array([[[100, 100, 100], [0, 0, 0], [50, 200, 50]]], dtype=np.uint16)
+    exr = excess_red(rgb)
+    assert exr[0, 0] == pytest.approx(1.4 / 3 - 1 / 3)
+    assert np.isnan(exr[0, 1])
+    assert exr[0, 2] == pytest.approx(1.4 * 50 / 300 - 200 / 300)
+    assert exr_plant_mask(rgb).tolist() == [[False, False, True]]
