@@ -1,0 +1,664 @@
+"""Digital numbers to bi-directional reflectance factor (SPEC §5, thesis Eq. 11–15).
+
+Per band: ``DN -> Hlens`` through the inverse response curve, then
+``BRF = π · Hlens / (E_band · t)`` with ``E_band`` the band irradiance (W m-2, ILS band-integral
+convention of :mod:`phenofuse.io.spectra`) and ``t`` the exposure time (s).
+
+Where the band irradiance comes from (:func:`select_irradiance`):
+
+* the capture's own ILS record (normal case);
+* no ILS record: the nearest panel capture of the same date, whose reference target of known
+  reflectance gives ``E_band = π · Hlens_target / (ρ_target · t)``; flagged
+  ``ils_missing:panel_irradiance:<capture_id>``;
+* neither: :class:`RadiometryUnavailable` with a short ``reason`` (the pipeline turns it into a
+  qc flag).
+
+Per-date panel correction (:func:`panel_correction`): the reference (dark-grey) target imaged at
+the start and end of the field trip gives ``corrected = BRF × (ρ_theoretical / ρ_measured)``;
+when start and end differ by more than ``panel_tolerance`` (3 %) the one closer to theory is
+kept, otherwise their mean.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from typing import Literal
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+from phenofuse.calibrate.response import (
+    ResponseCurve,
+    ResponseFitParams,
+    locate_panel,
+    sample_targets,
+    target_reflectance,
+)
+from phenofuse.config import CameraConfig, PanelConfig
+from phenofuse.io.spectra import Spectrum, band_integral
+from phenofuse.radiometry.params import RadiometryParams
+
+__all__ = [
+    "BandIrradiance",
+    "BandSpec",
+    "BrfResult",
+    "PanelCorrection",
+    "PanelObservation",
+    "RadiometryUnavailable",
+    "apply_panel_correction",
+    "brf_band",
+    "compute_brf",
+    "ils_band_irradiance",
+    "observe_panel",
+    "panel_band_irradiance",
+    "panel_correction",
+    "panel_measured_brf",
+    "reflectance",
+    "select_irradiance",
+]
+
+
+class RadiometryUnavailable(RuntimeError):
+    """BRF cannot be computed for a capture.
+
+    Attributes
+    ----------
+    reason : str
+        Short machine-readable reason, e.g. ``no_ils_no_panel`` (a qc flag).
+    """
+
+    def __init__(self, reason: str, message: str | None = None):
+        self.reason = reason
+        super().__init__(message or reason)
+
+
+@dataclass(frozen=True)
+class BandSpec:
+    """One multispectral band: its filter and its response curve.
+
+    Attributes
+    ----------
+    name : str
+        Sensor name (``ms800``).
+    band_nm, bandwidth_nm : float
+        Filter centre and full width (nm).
+    curve : ResponseCurve
+        DN = f(Hlens).
+    max_dn : float or None
+        Full scale (saturation) of the raw DN, None = no saturation test.
+    filter_curve : Spectrum or None
+        Measured filter transmittance (else ideal rectangular filter).
+    """
+
+    name: str
+    band_nm: float
+    bandwidth_nm: float
+    curve: ResponseCurve
+    max_dn: float | None = None
+    filter_curve: Spectrum | None = None
+
+    @classmethod
+    def from_camera(
+        cls, name: str, camera: CameraConfig, filter_curve: Spectrum | None = None
+    ) -> BandSpec:
+        """Build from a mono camera of ``rig.toml`` (needs response coefficients)."""
+        if camera.band_nm is None:
+            raise ValueError(f"{name}: not a mono camera (no band_nm)")
+        if not camera.response_coefficients:
+            raise RadiometryUnavailable(
+                f"no_response_curve:{name}",
+                f"{name}: rig.toml gives no response_coefficients (run 'phenofuse calibrate "
+                "response')",
+            )
+        return cls(
+            name=name,
+            band_nm=float(camera.band_nm),
+            bandwidth_nm=float(camera.bandwidth_nm),
+            curve=ResponseCurve.from_config(camera.response_model, camera.response_coefficients),
+            max_dn=camera.max_dn,
+            filter_curve=filter_curve,
+        )
+
+
+def _sorted(bands: Sequence[BandSpec]) -> list[BandSpec]:
+    return sorted(bands, key=lambda b: b.band_nm)
+
+
+# --------------------------------------------------------------------------------------
+# Band irradiance
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BandIrradiance:
+    """Band irradiance of every band for one capture.
+
+    Attributes
+    ----------
+    e_band_w_m2 : dict
+        Sensor name -> band irradiance (W m-2).
+    source : {"ils", "panel"}
+        Where it comes from.
+    qc : str
+        Empty, or a short flag (``ils_missing:panel_irradiance:<capture_id>``).
+    panel_capture_id : str or None
+        The panel capture used when ``source == "panel"``.
+    """
+
+    e_band_w_m2: dict[str, float]
+    source: Literal["ils", "panel"]
+    qc: str = ""
+    panel_capture_id: str | None = None
+
+
+def ils_band_irradiance(spectrum: Spectrum, bands: Sequence[BandSpec]) -> BandIrradiance:
+    """Band irradiance from an ILS record (W m-2 per band, ideal or measured filter).
+
+    Raises
+    ------
+    RadiometryUnavailable
+        ``ils_range`` when the spectrum does not cover a band.
+    """
+    out: dict[str, float] = {}
+    for b in bands:
+        try:
+            out[b.name] = band_integral(spectrum, b.band_nm, b.bandwidth_nm, b.filter_curve)
+        except ValueError as exc:
+            raise RadiometryUnavailable(f"ils_range:{b.name}", str(exc)) from exc
+    return BandIrradiance(out, "ils")
+
+
+@dataclass(frozen=True)
+class PanelObservation:
+    """The reference target seen in one panel capture.
+
+    Attributes
+    ----------
+    capture_id : str
+        Panel capture id.
+    time : datetime.datetime
+        Capture time (timezone-aware).
+    target_dn : dict
+        Sensor name -> median DN of the reference target.
+    exposure_s : dict
+        Sensor name -> exposure time (s).
+    reflectance : dict
+        Sensor name -> theoretical band reflectance of the reference target (0-1).
+    """
+
+    capture_id: str
+    time: dt.datetime
+    target_dn: dict[str, float]
+    exposure_s: dict[str, float]
+    reflectance: dict[str, float]
+
+
+def observe_panel(
+    images: Mapping[str, np.ndarray],
+    exposure_s: Mapping[str, float],
+    bands: Sequence[BandSpec],
+    panel: PanelConfig,
+    capture_id: str,
+    time: dt.datetime,
+    sampling: ResponseFitParams | None = None,
+) -> PanelObservation:
+    """Locate the panel in every band image of a panel capture and sample its reference
+    target (SPEC §5).
+
+    Parameters
+    ----------
+    images
+        Sensor name -> H x W DN image of the panel capture (each camera's own frame).
+    exposure_s
+        Sensor name -> exposure time (s).
+    bands
+        The bands to observe.
+    panel
+        Panel layout; ``panel.reference_target`` names the target used.
+    capture_id, time
+        Identify the panel capture.
+    sampling
+        Target sampling parameters (share of the target side kept, saturation level).
+
+    Returns
+    -------
+    PanelObservation
+        Bands where the panel is not found, or the target is saturated, are left out.
+    """
+    ref = panel.reference_target
+    if ref not in panel.targets:
+        raise ValueError(f"panel.toml has no target {ref!r} (reference_target)")
+    p = sampling or ResponseFitParams()
+    dn: dict[str, float] = {}
+    exp: dict[str, float] = {}
+    rho: dict[str, float] = {}
+    for b in bands:
+        if b.name not in images or b.name not in exposure_s:
+            continue
+        location = locate_panel(images[b.name], panel)
+        if location is None:
+            continue
+        full = b.max_dn if b.max_dn is not None else float("inf")
+        s = sample_targets(images[b.name], location, panel, full, p).get(ref)
+        if s is None or s.n_pixels < p.min_pixels or s.saturated_share > p.max_saturated_share:
+            continue
+        dn[b.name] = s.median_dn
+        exp[b.name] = float(exposure_s[b.name])
+        rho[b.name] = target_reflectance(panel, b.band_nm, b.bandwidth_nm, b.filter_curve)[ref]
+    return PanelObservation(capture_id, time, dn, exp, rho)
+
+
+def panel_band_irradiance(obs: PanelObservation, bands: Sequence[BandSpec]) -> BandIrradiance:
+    """Band irradiance from the reference target of a panel capture:
+    ``E_band = π · Hlens(DN_target) / (ρ_target · t)`` (W m-2)."""
+    out: dict[str, float] = {}
+    for b in bands:
+        if b.name not in obs.target_dn:
+            continue
+        h = float(b.curve.hlens(np.array([obs.target_dn[b.name]]), dtype=np.float64)[0])
+        out[b.name] = np.pi * h / (obs.reflectance[b.name] * obs.exposure_s[b.name])
+    return BandIrradiance(
+        out,
+        "panel",
+        qc=f"ils_missing:panel_irradiance:{obs.capture_id}",
+        panel_capture_id=obs.capture_id,
+    )
+
+
+def _local_date(t: dt.datetime, timezone: str) -> dt.date:
+    if t.tzinfo is None:
+        raise ValueError(f"capture time {t.isoformat()} has no UTC offset")
+    return t.astimezone(ZoneInfo(timezone)).date()
+
+
+def select_irradiance(
+    time: dt.datetime,
+    bands: Sequence[BandSpec],
+    ils: Spectrum | None,
+    panels: Sequence[PanelObservation] = (),
+    params: RadiometryParams | None = None,
+    timezone: str = "UTC",
+) -> BandIrradiance:
+    """Band irradiance of a capture: its ILS record, else the nearest panel capture.
+
+    Parameters
+    ----------
+    time
+        Capture time (timezone-aware).
+    bands
+        Bands of the capture.
+    ils
+        The capture's ILS record, or None when it is missing.
+    panels
+        Panel observations of the campaign (any date; the same local date is enforced
+        when ``params.panel_same_date_only``).
+    params
+        Stage parameters.
+    timezone
+        IANA time zone of the site (defines "the same date").
+
+    Returns
+    -------
+    BandIrradiance
+
+    Raises
+    ------
+    RadiometryUnavailable
+        ``no_ils_no_panel`` when neither source exists, ``panel_bands_missing`` when the
+        nearest panel misses a band.
+    """
+    p = params or RadiometryParams()
+    if ils is not None:
+        return ils_band_irradiance(ils, bands)
+    day = _local_date(time, timezone)
+    candidates = [
+        o
+        for o in panels
+        if (not p.panel_same_date_only or _local_date(o.time, timezone) == day)
+        and (p.max_panel_gap_s is None or abs((o.time - time).total_seconds()) <= p.max_panel_gap_s)
+    ]
+    if not candidates:
+        raise RadiometryUnavailable(
+            "no_ils_no_panel",
+            f"capture at {time.isoformat()}: no ILS record and no panel capture "
+            f"{'of that date' if p.panel_same_date_only else ''}".strip(),
+        )
+    nearest = min(candidates, key=lambda o: abs((o.time - time).total_seconds()))
+    irr = panel_band_irradiance(nearest, bands)
+    missing = [b.name for b in bands if b.name not in irr.e_band_w_m2]
+    if missing:
+        raise RadiometryUnavailable(
+            "panel_bands_missing",
+            f"panel capture {nearest.capture_id} has no usable reference target in "
+            f"{', '.join(missing)}",
+        )
+    return irr
+
+
+# --------------------------------------------------------------------------------------
+# BRF
+# --------------------------------------------------------------------------------------
+
+
+def brf_band(
+    dn: np.ndarray,
+    curve: ResponseCurve,
+    exposure_s: float,
+    e_band_w_m2: float,
+    max_dn: float | None = None,
+) -> np.ndarray:
+    """BRF of one band: ``π · f⁻¹(DN) / (E_band · t)``.
+
+    Parameters
+    ----------
+    dn
+        H x W digital numbers.
+    curve
+        The camera response ``DN = f(Hlens)``.
+    exposure_s
+        Exposure time (s).
+    e_band_w_m2
+        Band irradiance (W m-2).
+    max_dn
+        Full scale; pixels at or above it are saturated and get NaN. None = no test.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 H x W BRF (dimensionless).
+    """
+    if not (exposure_s > 0 and e_band_w_m2 > 0):
+        raise ValueError(
+            f"exposure ({exposure_s} s) and band irradiance ({e_band_w_m2} W m-2) must be > 0"
+        )
+    scale = np.float32(np.pi / (e_band_w_m2 * exposure_s))
+    d = np.asarray(dn)
+    out = curve.hlens(d, dtype=np.float32)
+    out *= scale
+    if max_dn is not None:
+        out[d >= max_dn] = np.nan
+    return out
+
+
+@dataclass(frozen=True)
+class PanelCorrection:
+    """Per-date panel correction factors (SPEC §5).
+
+    Attributes
+    ----------
+    factors : dict
+        Sensor name -> ``ρ_theoretical / ρ_measured`` (multiplies the BRF).
+    used : dict
+        Sensor name -> ``"start"``, ``"end"`` or ``"mean"``.
+    measured : dict
+        Sensor name -> the measured reference BRF used.
+    theoretical : dict
+        Sensor name -> theoretical reference reflectance.
+    qc : str
+        Empty, or a flag (``panel_start_end_differ:ms490,ms550``, ``panel_one_capture``).
+    """
+
+    factors: dict[str, float]
+    used: dict[str, str]
+    measured: dict[str, float]
+    theoretical: dict[str, float]
+    qc: str = ""
+
+    def as_dict(self) -> dict:
+        """Plain dict for ``qc.json``."""
+        return {
+            "factors": dict(self.factors),
+            "used": dict(self.used),
+            "measured": dict(self.measured),
+            "theoretical": dict(self.theoretical),
+            "qc": self.qc,
+        }
+
+
+def panel_measured_brf(
+    obs: PanelObservation, bands: Sequence[BandSpec], irradiance: BandIrradiance
+) -> dict[str, float]:
+    """BRF measured on the reference target of a panel capture (with its own irradiance)."""
+    out: dict[str, float] = {}
+    for b in bands:
+        if b.name in obs.target_dn and b.name in irradiance.e_band_w_m2:
+            value = brf_band(
+                np.array([obs.target_dn[b.name]]),
+                b.curve,
+                obs.exposure_s[b.name],
+                irradiance.e_band_w_m2[b.name],
+            )
+            out[b.name] = float(value[0])
+    return out
+
+
+def panel_correction(
+    start: Mapping[str, float] | None,
+    end: Mapping[str, float] | None,
+    theoretical: Mapping[str, float],
+    tolerance: float = 0.03,
+) -> PanelCorrection:
+    """Per-date correction factors ``ρ_theoretical / ρ_measured`` per band.
+
+    Parameters
+    ----------
+    start, end
+        Sensor name -> reference-target BRF measured at the start / end of the field trip
+        (either may be None or miss bands).
+    theoretical
+        Sensor name -> theoretical band reflectance of the reference target.
+    tolerance
+        Relative difference ``|start − end| / mean(start, end)`` above which the value
+        closer to theory is kept instead of the mean.
+
+    Returns
+    -------
+    PanelCorrection
+        Bands measured by neither capture are left out (no correction).
+    """
+    start = dict(start or {})
+    end = dict(end or {})
+    factors: dict[str, float] = {}
+    used: dict[str, str] = {}
+    measured: dict[str, float] = {}
+    differ: list[str] = []
+    single = False
+    for name, rho in theoretical.items():
+        s = start.get(name)
+        e = end.get(name)
+        s = s if s is not None and np.isfinite(s) and s > 0 else None
+        e = e if e is not None and np.isfinite(e) and e > 0 else None
+        if s is None and e is None:
+            continue
+        if s is None or e is None:
+            value, which = (s, "start") if e is None else (e, "end")
+            single = True
+        elif abs(s - e) / (0.5 * (s + e)) > tolerance:
+            differ.append(name)
+            value, which = (s, "start") if abs(s - rho) <= abs(e - rho) else (e, "end")
+        else:
+            value, which = 0.5 * (s + e), "mean"
+        factors[name] = float(rho / value)
+        used[name] = which
+        measured[name] = float(value)
+    flags = []
+    if differ:
+        flags.append("panel_start_end_differ:" + ",".join(differ))
+    if single:
+        flags.append("panel_one_capture")
+    return PanelCorrection(
+        factors, used, measured, {k: float(v) for k, v in theoretical.items()}, ";".join(flags)
+    )
+
+
+@dataclass(frozen=True)
+class BrfResult:
+    """BRF maps of one capture.
+
+    Attributes
+    ----------
+    brf : numpy.ndarray
+        float32 H x W x C BRF stack, bands in ascending wavelength; NaN = no value.
+    bands : tuple of str
+        Sensor name of each page.
+    band_nm : tuple of float
+        Centre wavelength of each page (ascending).
+    e_band_w_m2 : dict
+        Band irradiance used per sensor (W m-2).
+    source : {"ils", "panel"}
+        Where the irradiance came from.
+    correction : dict
+        Sensor name -> panel correction factor applied (empty when none).
+    qc : tuple of str
+        Flags raised (missing ILS, panel rules, no correction, ...).
+    """
+
+    brf: np.ndarray
+    bands: tuple[str, ...]
+    band_nm: tuple[float, ...]
+    e_band_w_m2: dict[str, float]
+    source: Literal["ils", "panel"]
+    correction: dict[str, float] = dc_field(default_factory=dict)
+    qc: tuple[str, ...] = ()
+
+    def band(self, name_or_nm: str | float) -> np.ndarray:
+        """One page by sensor name or centre wavelength (nearest)."""
+        if isinstance(name_or_nm, str):
+            return self.brf[..., self.bands.index(name_or_nm)]
+        i = int(np.argmin(np.abs(np.array(self.band_nm) - float(name_or_nm))))
+        return self.brf[..., i]
+
+
+def compute_brf(
+    dn: Mapping[str, np.ndarray],
+    exposure_s: Mapping[str, float],
+    bands: Sequence[BandSpec],
+    irradiance: BandIrradiance,
+    params: RadiometryParams | None = None,
+) -> tuple[np.ndarray, list[BandSpec]]:
+    """BRF stack of the bands present in ``dn``, ascending wavelength.
+
+    Parameters
+    ----------
+    dn
+        Sensor name -> H x W digital numbers (registered to the master frame, same shape).
+    exposure_s
+        Sensor name -> exposure time (s).
+    bands
+        Band descriptions (any order).
+    irradiance
+        Band irradiance per sensor.
+    params
+        Stage parameters (saturation masking).
+
+    Returns
+    -------
+    brf : numpy.ndarray
+        float32 H x W x C.
+    used : list of BandSpec
+        The bands of the pages, ascending wavelength.
+    """
+    p = params or RadiometryParams()
+    used = [b for b in _sorted(bands) if b.name in dn]
+    if not used:
+        raise RadiometryUnavailable("no_band", "no multispectral band image in the capture")
+    missing = [b.name for b in used if b.name not in irradiance.e_band_w_m2]
+    if missing:
+        raise RadiometryUnavailable(f"no_irradiance:{','.join(missing)}")
+    shape = np.shape(dn[used[0].name])
+    out = np.empty((*shape, len(used)), dtype=np.float32)
+    for i, b in enumerate(used):
+        if np.shape(dn[b.name]) != shape:
+            raise ValueError(
+                f"{b.name}: shape {np.shape(dn[b.name])} differs from {used[0].name} {shape} "
+                "(register the bands first)"
+            )
+        out[..., i] = brf_band(
+            dn[b.name],
+            b.curve,
+            float(exposure_s[b.name]),
+            irradiance.e_band_w_m2[b.name],
+            b.max_dn if p.mask_saturated else None,
+        )
+    return out, used
+
+
+def apply_panel_correction(
+    brf: np.ndarray, bands: Sequence[str], correction: PanelCorrection
+) -> np.ndarray:
+    """Multiply each page of a BRF stack by its correction factor (in place, returned)."""
+    for i, name in enumerate(bands):
+        f = correction.factors.get(name)
+        if f is not None:
+            brf[..., i] *= np.float32(f)
+    return brf
+
+
+def reflectance(
+    dn: Mapping[str, np.ndarray],
+    exposure_s: Mapping[str, float],
+    bands: Sequence[BandSpec],
+    time: dt.datetime,
+    ils: Spectrum | None,
+    panels: Sequence[PanelObservation] = (),
+    correction: PanelCorrection | None = None,
+    params: RadiometryParams | None = None,
+    timezone: str = "UTC",
+) -> BrfResult:
+    """BRF maps of one capture, from DN to per-date corrected reflectance.
+
+    Parameters
+    ----------
+    dn, exposure_s, bands
+        See :func:`compute_brf`.
+    time
+        Capture time (timezone-aware).
+    ils
+        The capture's ILS record (None when missing).
+    panels
+        Panel observations of the campaign, for a missing ILS record.
+    correction
+        Per-date panel correction from :func:`panel_correction` (None = none available).
+        Not applied when the irradiance itself comes from a panel (already referenced to
+        the theoretical panel reflectance).
+    params
+        Stage parameters.
+    timezone
+        Site time zone.
+
+    Returns
+    -------
+    BrfResult
+
+    Raises
+    ------
+    RadiometryUnavailable
+        With a short ``reason`` when no BRF can be computed.
+    """
+    p = params or RadiometryParams()
+    present = [b for b in bands if b.name in dn]
+    irr = select_irradiance(time, present, ils, panels, p, timezone)
+    brf, used = compute_brf(dn, exposure_s, present, irr, p)
+    names = tuple(b.name for b in used)
+    qc: list[str] = [irr.qc] if irr.qc else []
+    applied: dict[str, float] = {}
+    if p.panel_correction and irr.source == "ils":
+        if correction is None or not correction.factors:
+            qc.append("panel_correction_missing")
+        else:
+            apply_panel_correction(brf, names, correction)
+            applied = {n: correction.factors[n] for n in names if n in correction.factors}
+            if correction.qc:
+                qc.append(correction.qc)
+    return BrfResult(
+        brf=brf,
+        bands=names,
+        band_nm=tuple(b.band_nm for b in used),
+        e_band_w_m2={n: irr.e_band_w_m2[n] for n in names},
+        source=irr.source,
+        correction=applied,
+        qc=tuple(qc),
+    )
