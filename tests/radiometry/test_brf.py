@@ -92,7 +92,8 @@ def exposures_for(bands, brf_max=None, spectrum=None, dn_max=750.0) -> dict[str,
 @pytest.mark.parametrize("model", ["linear", "polynomial"])
 def test_brf_exact_on_noiseless_data(model):
     bands = make_bands(model)
-    truth = truth_brf()
+    # 160 x 160 px: large enough for the interpolated-table path of the polynomial inverse.
+    truth = truth_brf(shape=(160, 160))
     exp = exposures_for(bands)
     dn = render_dn(truth, bands, ils(), exp)
     irr = ils_band_irradiance(ils(), bands)
@@ -116,6 +117,16 @@ def test_brf_within_two_percent_with_noise():
     # noise + rounding keeps the 95th percentile per pixel under 2 %; the mean is unbiased.
     assert np.percentile(rel, 95) < 0.02
     assert abs(np.mean(brf / truth) - 1.0) < 0.002
+
+
+def test_integer_lookup_equals_float_inverse():
+    """uint16 images go through a per-DN lookup table; it agrees with the float path."""
+    curve = make_bands("polynomial")[4].curve
+    dn = np.random.default_rng(5).integers(0, 700, (200, 200)).astype(np.uint16)
+    lut = curve.hlens(dn, dtype=np.float64)
+    ref = curve.hlens(dn.astype(np.float64)[:100, :100], dtype=np.float64)  # exact path
+    np.testing.assert_allclose(lut[:100, :100], ref, rtol=1e-12)
+    np.testing.assert_allclose(curve.dn(lut), dn, rtol=1e-9, atol=1e-9)
 
 
 def test_saturated_pixels_are_nan():

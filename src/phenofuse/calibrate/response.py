@@ -157,14 +157,28 @@ class ResponseCurve:
         positive = real[real > 0]
         return float(positive.min()) if positive.size else float("inf")
 
-    def hlens(self, dn: np.ndarray, dtype: type = np.float32, iterations: int = 2) -> np.ndarray:
+    def _invert_exact(self, dn: np.ndarray, h_top: float) -> np.ndarray:
+        """Float64 inverse on the increasing branch: dense monotone table + Newton steps."""
+        table_h = np.linspace(0.0, h_top, 65537)
+        h = np.interp(dn, self.dn(table_h), table_h)
+        poly, deriv = self._poly, np.polyder(self._poly)
+        for _ in range(4):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = (np.polyval(poly, h) - dn) / np.polyval(deriv, h)
+            step[~np.isfinite(step)] = 0.0
+            h = np.clip(h - step, 0.0, h_top)
+        return h
+
+    def hlens(self, dn: np.ndarray, dtype: type = np.float32, table_size: int = 4097) -> np.ndarray:
         """Inverse model: Hlens (J m-2) from DN, vectorised.
 
         Linear: ``DN / c_1``. Polynomial: the curve is inverted on its increasing branch
-        ``[0, hlens_max]`` with a dense monotone lookup table (``np.interp``) refined by
-        Newton steps, so the result is exact to float precision on noiseless data.  DN above
-        the top of the increasing branch give NaN; negative DN give negative Hlens on the
-        linear extension at the origin.
+        ``[0, hlens_max]``. Node values are exact (dense monotone table refined by Newton
+        steps in float64); integer images are mapped through a per-DN lookup table, float
+        images through linear interpolation on ``table_size`` uniform DN nodes (relative
+        error ~1e-8 away from the top of the curve). DN above the top of the increasing
+        branch give NaN; negative DN give negative Hlens on the linear extension at the
+        origin; NaN stays NaN.
 
         Parameters
         ----------
@@ -172,8 +186,8 @@ class ResponseCurve:
             Digital numbers, any shape.
         dtype
             Output dtype (float32 by default, the convention for physical rasters).
-        iterations
-            Newton refinement steps for the polynomial model.
+        table_size
+            Uniform DN nodes of the float interpolation table.
 
         Returns
         -------
@@ -185,32 +199,44 @@ class ResponseCurve:
         if len(self.coefficients) == 1:
             work = np.float32 if np.dtype(dtype) == np.float32 else np.float64
             return (d.astype(work, copy=False) / work(c1)).astype(dtype, copy=False)
-        d = d.astype(np.float64, copy=False)
         h_top = self.hlens_max()
-        dn_top = float(self.dn(h_top)) if np.isfinite(h_top) else None
-        if h_top == float("inf"):
-            # Bound the table by the largest DN asked for (curve is increasing everywhere).
-            finite = d[np.isfinite(d)]
-            target = max(float(finite.max()) if finite.size else 1.0, 1.0)
-            h_top = target / c1
-            while self.dn(h_top) < target:
+        if np.isfinite(h_top):
+            dn_top = float(self.dn(h_top))
+        else:
+            # Increasing everywhere: bound the table by the largest DN asked for.
+            finite = d[np.isfinite(d)] if d.dtype.kind == "f" else d
+            dn_top = max(float(finite.max()) if finite.size else 1.0, 1.0)
+            h_top = dn_top / c1
+            while self.dn(h_top) < dn_top:
                 h_top *= 2.0
-        table_h = np.linspace(0.0, h_top, 4097)
-        table_dn = self.dn(table_h)
-        h = np.interp(d, table_dn, table_h)
+
+        def exact(values: np.ndarray) -> np.ndarray:
+            v = values.astype(np.float64)
+            out = self._invert_exact(np.clip(v, 0.0, dn_top), h_top)
+            out = np.where(v < 0, v / c1, out)
+            return np.where(v > dn_top, np.nan, out)
+
+        if d.dtype.kind in "iu" and d.size:
+            lo, hi = int(d.min()), int(d.max())
+            if hi - lo <= max(d.size, 65536):
+                lut = exact(np.arange(lo, hi + 1)).astype(dtype)
+                return lut[d - lo] if lo else lut[d]
+        if d.size <= 4 * table_size:
+            return exact(d).astype(dtype, copy=False)
+        nodes = exact(np.linspace(0.0, dn_top, table_size)).astype(np.float32)
+        steps = np.diff(nodes)
+        x = d.astype(np.float32) * np.float32((table_size - 1) / dn_top)
+        with np.errstate(invalid="ignore"):
+            i = np.clip(x, 0, table_size - 2).astype(np.int32)
+        x -= i
+        out = nodes[i]
+        out += x * steps[i]
         neg = d < 0
         if np.any(neg):
-            h[neg] = d[neg] / c1
-        deriv = np.polyder(self._poly)
-        for _ in range(iterations):
-            slope = np.polyval(deriv, h)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                step = (np.polyval(self._poly, h) - d) / slope
-            step[~np.isfinite(step)] = 0.0
-            h = np.clip(h - step, None, h_top) if dn_top is not None else h - step
-        if dn_top is not None:
-            h[d > dn_top] = np.nan
-        return h.astype(dtype, copy=False)
+            out[neg] = d[neg] / np.float32(c1)
+        out[d > dn_top] = np.nan
+        out[np.isnan(x)] = np.nan
+        return out.astype(dtype, copy=False)
 
 
 def exposure_at_lens(
