@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 import phenofuse
@@ -40,6 +41,16 @@ def _models():
 FileOpt = Annotated[str, typer.Option("--file", "-f", help="Which file: campaign, rig or panel")]
 
 
+def _print_problem(p) -> None:
+    """One validation problem: severity, file, [key or line/column], message."""
+    colour = "red" if p.severity == "error" else "yellow"
+    where = f" [bold]{escape('[' + p.where + ']')}[/]" if p.where else ""
+    err.print(
+        f"[{colour}]{p.severity}[/]: {escape(p.file)}{where}: {escape(p.message)}",
+        highlight=False,
+    )
+
+
 @app.command()
 def version() -> None:
     """Print the phenofuse version."""
@@ -69,7 +80,11 @@ def config_defaults(file: FileOpt = "campaign") -> None:
     for col in ("key", "default", "unit", "description"):
         table.add_column(col, overflow="fold")
     for key, default, unit, desc in iter_fields(models[file]):
-        table.add_row(key, "" if default == "" else json.dumps(default, default=str), unit, desc)
+        if isinstance(default, str) and default.startswith("("):
+            shown = default
+        else:
+            shown = "" if default == "" else json.dumps(default, default=str)
+        table.add_row(escape(key), escape(shown), escape(unit), escape(desc))
     Console(width=160).print(table)
 
 
@@ -83,13 +98,7 @@ def validate(
 
     report = validate_campaign(campaign, check_images=images)
     for p in sorted(report.problems, key=lambda p: (p.severity != "error", p.file)):
-        colour = "red" if p.severity == "error" else "yellow"
-        err.print(
-            f"[{colour}]{p.severity}[/]: {p.file}"
-            + (f" [bold]\\[{p.where}][/]" if p.where else "")
-            + f": {p.message}",
-            highlight=False,
-        )
+        _print_problem(p)
     n_e, n_w = len(report.errors), len(report.warnings)
     if n_e:
         err.print(f"[red]{n_e} error(s)[/], {n_w} warning(s)")
@@ -150,7 +159,7 @@ def run(
         )
     except CampaignInvalid as exc:
         for p in exc.report.errors:
-            err.print(f"[red]error[/]: {p}", highlight=False)
+            _print_problem(p)
         err.print("fix these problems (see 'phenofuse validate') and run again")
         raise typer.Exit(2) from exc
     except KeyError as exc:

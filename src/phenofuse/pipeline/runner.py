@@ -40,6 +40,10 @@ from phenofuse.validate import ValidationReport, validate_campaign
 
 log = logging.getLogger("phenofuse")
 
+#: Captures recorded per DuckDB transaction, and the longest wait between two commits (s).
+FLUSH_EVERY = 64
+FLUSH_S = 2.0
+
 
 class CampaignInvalid(Exception):
     """The campaign cannot be run; ``report`` lists every problem."""
@@ -84,8 +88,7 @@ class RunLog:
             **fields,
         }
         self.f.write(json.dumps(rec, default=str) + "\n")
-        self.f.flush()
-        os.fsync(self.f.fileno())
+        self.f.flush()  # survives a killed process; no fsync per line (too slow)
 
     def close(self) -> None:
         self.f.close()
@@ -275,8 +278,10 @@ def run_campaign(
         )
         with bar:
             task = bar.add_task(cfg.campaign.name, total=len(captures))
+            pending: list[CaptureResult] = []
+            last_flush = time.monotonic()
             for res in mapper:
-                store.record(res, run_id)
+                pending.append(res)
                 results.append(res)
                 status_counts[res.status] += 1
                 for s in res.steps:
@@ -297,7 +302,9 @@ def run_campaign(
                         )
                 for q in res.qc:
                     if q["severity"] == "error":
-                        console.print(f"[red]{res.capture_id}[/] {q['step']}: {q['message']}")
+                        console.print(
+                            f"[red]{res.capture_id}[/] {q['step']}: {q['message']}", highlight=False
+                        )
                 runlog.event(
                     "capture_done",
                     capture_id=res.capture_id,
@@ -308,6 +315,12 @@ def run_campaign(
                 if on_result is not None:
                     on_result(res)
                 bar.advance(task)
+                # DuckDB commits are batched (a commit costs milliseconds); the cache markers
+                # already hold every finished result, so a kill loses nothing.
+                if len(pending) >= FLUSH_EVERY or time.monotonic() - last_flush > FLUSH_S:
+                    store.record(pending, run_id)
+                    pending, last_flush = [], time.monotonic()
+            store.record(pending, run_id)
         store.export(out, cfg.site.timezone)
         store.finish_run(run_id, "finished", {**status_counts, **step_counts})
         runlog.event(

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import duckdb
 import pandas as pd
+import pyarrow as pa
 
 from phenofuse.pipeline.worker import CaptureResult
 
@@ -34,6 +35,10 @@ TRAIT_COLUMNS = [
     "method",
     "step",
 ]
+QC_COLUMNS = ["capture_id", "step", "reason", "message", "severity"]
+_TRAIT_SCHEMA = pa.schema(
+    [(c, pa.float64() if c == "value" else pa.string()) for c in TRAIT_COLUMNS]
+)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS captures (
@@ -128,52 +133,71 @@ class Store:
             )
         self.con.unregister("current_ids")
 
-    def record(self, result: CaptureResult, run_id: str) -> None:
-        """Replace everything stored about one capture, in one transaction."""
-        traits = pd.DataFrame(result.traits, columns=TRAIT_COLUMNS)
-        qc = pd.DataFrame(
-            result.qc, columns=["capture_id", "step", "reason", "message", "severity"]
+    def record(self, results: CaptureResult | list[CaptureResult], run_id: str) -> None:
+        """Replace everything stored about some captures, in one transaction.
+
+        The runner batches captures (a DuckDB commit costs milliseconds); what a killed run
+        had not committed yet is rebuilt from the cache markers by the next run, without
+        recomputation.
+        """
+        batch = [results] if isinstance(results, CaptureResult) else list(results)
+        if not batch:
+            return
+        now = _now()
+        ids = pa.table({"capture_id": [r.capture_id for r in batch]})
+        captures = pa.table(
+            {
+                "capture_id": [r.capture_id for r in batch],
+                "plot_id": [r.plot_id for r in batch],
+                "time": [r.time for r in batch],
+                "kind": [r.kind for r in batch],
+                "sensors": [",".join(r.sensors) for r in batch],
+                "status": [r.status for r in batch],
+                "qc": [";".join(sorted({q["reason"] for q in r.qc})) for r in batch],
+                "run_id": [run_id] * len(batch),
+                "duration_s": [float(r.duration_s) for r in batch],
+            }
         )
-        qc["run_id"] = run_id
-        summary = ";".join(sorted({q["reason"] for q in result.qc}))
+        trait_rows = [t for r in batch for t in r.traits]
+        traits = pa.table(
+            {c: [t.get(c) for t in trait_rows] for c in TRAIT_COLUMNS}, schema=_TRAIT_SCHEMA
+        )
+        qc_rows = [q for r in batch for q in r.qc]
+        qc = pa.table(
+            {c: [q.get(c, "") for q in qc_rows] for c in QC_COLUMNS},
+            schema=pa.schema([(c, pa.string()) for c in QC_COLUMNS]),
+        )
         con = self.con
+        con.register("ids_new", ids)
+        con.register("captures_new", captures)
+        con.register("traits_new", traits)
+        con.register("qc_new", qc)
         con.execute("BEGIN TRANSACTION")
         try:
             for table in ("traits", "qc", "captures"):
-                con.execute(f"DELETE FROM {table} WHERE capture_id = ?", [result.capture_id])
+                con.execute(
+                    f"DELETE FROM {table} WHERE capture_id IN (SELECT capture_id FROM ids_new)"
+                )
             con.execute(
-                "INSERT INTO captures VALUES (?, ?, CAST(? AS TIMESTAMPTZ), ?, ?, ?, ?, ?, ?, ?)",
-                [
-                    result.capture_id,
-                    result.plot_id,
-                    result.time,
-                    result.kind,
-                    ",".join(result.sensors),
-                    result.status,
-                    summary,
-                    run_id,
-                    result.duration_s,
-                    _now(),
-                ],
+                "INSERT INTO captures SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
+                "kind, sensors, status, qc, run_id, duration_s, ? FROM captures_new",
+                [now],
             )
-            if len(traits):
-                con.register("new_traits", traits)
-                con.execute(
-                    "INSERT INTO traits SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
-                    "organ, trait, CAST(value AS DOUBLE), unit, qc, method, step FROM new_traits"
-                )
-                con.unregister("new_traits")
-            if len(qc):
-                con.register("new_qc", qc)
-                con.execute(
-                    "INSERT INTO qc SELECT capture_id, step, reason, message, severity, "
-                    "run_id FROM new_qc"
-                )
-                con.unregister("new_qc")
+            con.execute(
+                "INSERT INTO traits SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
+                "organ, trait, value, unit, qc, method, step FROM traits_new"
+            )
+            con.execute(
+                "INSERT INTO qc SELECT capture_id, step, reason, message, severity, ? FROM qc_new",
+                [run_id],
+            )
             con.execute("COMMIT")
         except BaseException:
             con.execute("ROLLBACK")
             raise
+        finally:
+            for name in ("ids_new", "captures_new", "traits_new", "qc_new"):
+                con.unregister(name)
 
     def record_rejected_row(self, capture_id: str, reason: str, message: str, run_id: str) -> None:
         """A manifest row that could not become a capture (no usable id or time)."""

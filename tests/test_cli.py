@@ -1,0 +1,59 @@
+"""The command line: run, steps, validate, demo."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import duckdb
+from typer.testing import CliRunner
+
+from phenofuse.cli import app
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "tiny"
+
+
+def test_run_the_committed_example(tmp_path):
+    shutil.copytree(EXAMPLE, tmp_path / "tiny", ignore=shutil.ignore_patterns("results"))
+    campaign = tmp_path / "tiny" / "campaign.toml"
+    runner = CliRunner()
+    assert runner.invoke(app, ["validate", str(campaign)]).exit_code == 0
+    res = runner.invoke(app, ["run", str(campaign), "-j", "1", "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "6 captures: 6 ok" in res.output
+    out = tmp_path / "tiny" / "results"
+    for name in ("results.duckdb", "traits.parquet", "traits.csv", "plots.parquet", "run.log"):
+        assert (out / name).is_file(), name
+    con = duckdb.connect(str(out / "results.duckdb"), read_only=True)
+    assert con.execute("SELECT count(*) FROM runs WHERE status = 'finished'").fetchall() == [(1,)]
+    n = con.execute("SELECT count(*) FROM traits WHERE trait = 'plant_ratio'").fetchall()
+    assert n == [(6,)]
+    res = runner.invoke(app, ["run", str(campaign), "--only", "nope"])
+    assert res.exit_code == 2 and "unknown step 'nope'" in res.output
+
+
+def test_steps_and_version():
+    runner = CliRunner()
+    res = runner.invoke(app, ["steps"])
+    assert res.exit_code == 0 and "plant" in res.output
+    assert runner.invoke(app, ["version"]).exit_code == 0
+
+
+def test_invalid_campaign_exit_code(tmp_path):
+    bad = tmp_path / "campaign.toml"
+    bad.write_text("[campaign]\nname = 1\n")
+    res = CliRunner().invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2
+    assert "campaign.name" in res.output and "site" in res.output
+
+
+def test_console_script_entry_point():
+    res = subprocess.run(
+        [sys.executable, "-m", "phenofuse.cli", "--help"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 0 and "validate" in res.stdout
