@@ -150,3 +150,18 @@ def test_not_a_micasense_file(tmp_path):
     tifffile.imwrite(path, np.zeros((4, 4), np.uint16))
     with pytest.raises(MicaSenseError, match="XMP"):
         read_micasense_image(path)
+
+
+def test_flight_capture_gain_and_exposure(folder):
+    """IMG_0001 (flight, 91 s later): Red and Red edge at ISO 200 (gain 2), per SOURCE.md."""
+    images = read_micasense_capture(folder / "IMG_0001")
+    meta = {im.metadata.band_name: im.metadata for im in images}
+    assert meta["Red"].gain == 2.0 and meta["Red edge"].gain == 2.0 and meta["NIR"].gain == 1.0
+    assert meta["Blue"].exposure_s == pytest.approx(0.001395)
+    assert meta["Green"].dls_irradiance_w_m2_nm == pytest.approx(0.7664444, rel=1e-6)
+    t0 = read_micasense_image(folder / "IMG_0000_1.tif").metadata.utc_time
+    assert (meta["Blue"].utc_time - t0).total_seconds() == pytest.approx(91, abs=1)
+    # Doubling the gain halves the radiance of the same DN.
+    raw = images[2].raw
+    one = radiance(raw, meta["Red"].__class__(**{**meta["Red"].__dict__, "iso": 100.0}))
+    np.testing.assert_allclose(radiance(raw, meta["Red"]), one / 2, rtol=1e-6)
