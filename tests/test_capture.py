@@ -31,8 +31,8 @@ def test_capture_knows_its_sensors_and_loads_lazily(campaign):
         cap.image("thermal")
     assert exc.value.reason == "absent:thermal"
     assert cap.exposure("ms800") == pytest.approx(0.002)
-    wl, irr = cap.ils()
-    assert wl[0] == 350 and irr.shape == wl.shape
+    ils = cap.ils()
+    assert ils.range_nm == (350, 1000) and ils.values.shape == ils.wavelength_nm.shape
 
 
 def test_sun_position_at_the_site(campaign):

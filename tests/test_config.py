@@ -107,7 +107,7 @@ def test_cli_schema_and_defaults():
     res = runner.invoke(app, ["config", "defaults"])
     assert res.exit_code == 0
     assert "plant.exr_threshold" in res.stdout and "0.05" in res.stdout
-    assert "qc.max_time_skew_s" in res.stdout
+    assert "qc.saturated_fraction_max" in res.stdout
 
 
 def test_unknown_keys_are_kept(tmp_path):

@@ -19,7 +19,8 @@ import pandas as pd
 
 from phenofuse.config import CameraConfig, CampaignConfig, RigConfig, SiteConfig
 from phenofuse.io.images import InputError, read_image
-from phenofuse.io.tables import TableError, parse_float, parse_time, read_table
+from phenofuse.io.spectra import Spectrum, SpectrumError, read_ils_spectrum
+from phenofuse.io.tables import parse_float, parse_time, read_table
 
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
@@ -136,8 +137,8 @@ class Capture:
             )
         return self.exposures[sensor]
 
-    def ils(self) -> tuple[np.ndarray, np.ndarray]:
-        """Incident-light spectrum: (wavelength in nm, irradiance in W m-2 nm-1).
+    def ils(self) -> Spectrum:
+        """Incident-light spectrum (wavelength in nm, irradiance in W m-2 nm-1).
 
         Raises
         ------
@@ -147,16 +148,9 @@ class Capture:
         if self.ils_path is None:
             raise InputError("no_ils", f"capture {self.capture_id} has no ILS spectrum")
         try:
-            df = read_table(self.ils_path)
-            wl = df["wavelength_nm"].astype(float).to_numpy()
-            irr = df["irradiance_w_m2_nm"].astype(float).to_numpy()
-        except (TableError, KeyError, ValueError) as exc:
-            raise InputError(
-                "no_ils",
-                f"{self.ils_path}: unreadable ILS spectrum (expected columns "
-                f"wavelength_nm,irradiance_w_m2_nm): {exc}",
-            ) from exc
-        return wl, irr
+            return read_ils_spectrum(self.ils_path)
+        except SpectrumError as exc:
+            raise InputError("no_ils", f"unreadable ILS spectrum: {exc}") from exc
 
     @cached_property
     def sun(self) -> SunPosition:

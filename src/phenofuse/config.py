@@ -440,9 +440,6 @@ class QcParams(Section):
         ge=0,
         le=1,
     )
-    max_time_skew_s: float = field(
-        1.0, description="Largest tolerated time skew between the sensors of a capture", unit="s"
-    )
 
 
 class PlantMaskParams(Section):
