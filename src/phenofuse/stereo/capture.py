@@ -1,0 +1,218 @@
+"""One stereo capture: from the raw RGB pair to depth, height and 3-D traits (SPEC §2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from phenofuse.geometry import PinholeCamera
+from phenofuse.segment.plant import exr_plant_mask
+from phenofuse.stereo.depth import estimate_ground_distance, height_map, left_points
+from phenofuse.stereo.descriptors import LeafAngles, Trait, height_traits, leaf_angles
+from phenofuse.stereo.disparity import (
+    DisparityResult,
+    bin_image,
+    compute_disparity,
+    infer_bit_depth,
+    to_8bit_pair,
+)
+from phenofuse.stereo.errors import StereoInputError
+from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.rectify import Rectification, rectify_pair
+
+
+@dataclass(frozen=True)
+class StereoResult:
+    """Products of one stereo capture, in the left camera's original pixel grid.
+
+    Attributes
+    ----------
+    depth : numpy.ndarray
+        float32 ``H x W`` depth along the left camera's optical axis (m), NaN = none.
+    height : numpy.ndarray
+        float32 ``H x W`` height above the ground (m), NaN = none.
+    disparity : DisparityResult
+        Disparity on the rectified (binned) grid, before and after filling.
+    traits : dict
+        Trait name -> (value, unit): ``height_median``, ``height_p75``, ``height_p95``,
+        ``height_mean``, ``plausible_height_pct``, ``canopy_distance``, ``leaf_angle_mean``
+        and ``ear_top_height`` when an ear mask is given; traits that cannot be computed are
+        absent (and named in ``qc``).
+    leaf_angles : LeafAngles
+        Leaf zenith-angle distribution.
+    ground_distance_m : float
+        Camera-ground distance used (m).
+    ground_method : str
+        ``"config"``, ``"soil_median"`` or ``"depth_p<percentile>"``.
+    plant_mask_source : str
+        ``"given"``, ``"exr"`` (RGB Excess Red) or ``"none"`` (every pixel).
+    qc : list of str
+        Short notes (``disparity_range_widened:64->96``, ``no_ear_mask``...).
+    """
+
+    depth: np.ndarray
+    height: np.ndarray
+    disparity: DisparityResult
+    traits: dict[str, Trait]
+    leaf_angles: LeafAngles
+    ground_distance_m: float
+    ground_method: str
+    plant_mask_source: str
+    qc: list[str] = field(default_factory=list)
+
+
+def _check_inputs(left, right, left_cam: PinholeCamera, right_cam: PinholeCamera) -> None:
+    for name, img in (("left", left), ("right", right)):
+        if img is None:
+            raise StereoInputError("missing_image", f"the {name} image of the pair is missing")
+        a = np.asarray(img)
+        if a.ndim not in (2, 3) or a.size == 0:
+            raise StereoInputError("bad_shape", f"the {name} image has shape {a.shape}")
+    ls, rs = np.asarray(left).shape, np.asarray(right).shape
+    if ls[:2] != rs[:2]:
+        raise StereoInputError("size_mismatch", f"left image is {ls}, right image {rs}")
+    if (left_cam.height, left_cam.width) != tuple(ls[:2]):
+        raise StereoInputError(
+            "camera_mismatch",
+            f"images are {ls[1]}x{ls[0]} px but the left camera is "
+            f"{left_cam.width}x{left_cam.height} px",
+        )
+
+
+def stereo_capture(
+    left: np.ndarray,
+    right: np.ndarray,
+    left_cam: PinholeCamera,
+    right_cam: PinholeCamera,
+    params: StereoParams | None = None,
+    plant_mask: np.ndarray | None = None,
+    ear_mask: np.ndarray | None = None,
+    rectification: Rectification | None = None,
+) -> StereoResult:
+    """Depth, height and 3-D traits of one stereo capture.
+
+    Steps: > 8-bit to 8-bit conversion (contrast-preserving), rectification (Bouguet),
+    binning, SGBM with range widening and left-right check, gap filling, depth and 3-D
+    points mapped back to the left camera's original grid, ground distance (configuration
+    or soil), height, traits.
+
+    Parameters
+    ----------
+    left, right
+        Raw images of the left and right cameras, ``H x W x 3`` (R, G, B) or ``H x W``, at
+        native bit depth.
+    left_cam, right_cam
+        The calibrated cameras (their R, C give the pair's pose).
+    params
+        Stereo parameters; defaults when None.
+    plant_mask
+        Boolean ``H x W`` plant mask in the left grid; None = RGB Excess Red mask of the left
+        image when it is RGB, else every pixel.
+    ear_mask
+        Optional boolean ``H x W`` ear mask in the left grid (ear-top height; ears are left
+        out of the leaf angles).
+    rectification
+        Precomputed :func:`rectify_pair` result (computed and cached otherwise).
+
+    Returns
+    -------
+    StereoResult
+
+    Raises
+    ------
+    StereoInputError
+        Missing image, shape or size mismatch, blank image, unusable pair geometry, or no
+        match at all; ``reason`` names the case.
+    """
+    params = StereoParams() if params is None else params
+    _check_inputs(left, right, left_cam, right_cam)
+    qc: list[str] = []
+    rect = rectification or rectify_pair(left_cam, right_cam, params.rectify_alpha)
+    bit_depth = params.bit_depth or infer_bit_depth(left)
+    l8, r8 = to_8bit_pair(left, right, bit_depth, params.contrast_low_pct, params.contrast_high_pct)
+    rl, rr = rect.rectify(l8, r8)
+    b = params.binning
+    valid = rect.valid_mask()
+    if b > 1:
+        rl, rr = bin_image(rl, b), bin_image(rr, b)
+        valid = bin_image(valid.astype(np.uint8) * 255, b) == 255
+    disp = compute_disparity(rl, rr, params, bit_depth=bit_depth, valid_region=valid)
+    if disp.widened:
+        qc.append(f"disparity_range_widened:{params.num_disparities}->{disp.num_disparities}")
+    points = left_points(disp.disparity, rect, b)
+    depth = np.ascontiguousarray(points[..., 2])
+
+    img = np.asarray(left)
+    if plant_mask is not None:
+        plant = np.asarray(plant_mask, bool)
+        if plant.shape != depth.shape:
+            raise StereoInputError(
+                "size_mismatch", f"plant mask is {plant.shape}, left image {depth.shape}"
+            )
+        mask_source = "given"
+    elif img.ndim == 3 and img.shape[2] >= 3:
+        plant = exr_plant_mask(img[..., :3], params.exr_threshold)
+        mask_source = "exr"
+    else:
+        plant = np.ones(depth.shape, bool)
+        mask_source = "none"
+        qc.append("no_plant_mask")
+
+    if params.camera_ground_distance_m is not None:
+        ground, method = float(params.camera_ground_distance_m), "config"
+    else:
+        soil = None if mask_source == "none" else ~plant
+        ground, method = estimate_ground_distance(
+            depth, soil, params.min_soil_fraction, params.ground_fallback_percentile
+        )
+        if method != "soil_median":
+            qc.append(f"ground_distance:{method}")
+    height = height_map(depth, ground)
+
+    ears = None
+    if ear_mask is not None:
+        ears = np.asarray(ear_mask, bool)
+        if ears.shape != depth.shape:
+            raise StereoInputError("size_mismatch", f"ear mask is {ears.shape}, left {depth.shape}")
+    traits = height_traits(
+        height,
+        plant,
+        ear_mask=ears,
+        depth=depth,
+        ground_distance_m=ground,
+        plausible_min_distance_m=params.plausible_min_distance_m,
+        min_plant_pixels=params.min_plant_pixels,
+        min_ear_pixels=params.min_ear_pixels,
+    )
+    leaf = plant if ears is None else plant & ~ears
+    angles = leaf_angles(
+        points,
+        leaf,
+        params.leaf_angle_window,
+        params.leaf_angle_min_fraction,
+        params.leaf_angle_stride,
+        params.leaf_angle_bin_deg,
+        max_residual_m=params.leaf_angle_max_residual_m,
+    )
+    if np.isfinite(angles.mean_deg):
+        traits["leaf_angle_mean"] = (angles.mean_deg, "deg")
+    else:
+        qc.append("leaf_angle_unavailable")
+    if "height_median" not in traits:
+        qc.append("too_few_plant_heights")
+    if ears is None:
+        qc.append("no_ear_mask")
+    elif "ear_top_height" not in traits:
+        qc.append("ear_top_height_unavailable")
+    return StereoResult(
+        depth=depth,
+        height=height,
+        disparity=disp,
+        traits=traits,
+        leaf_angles=angles,
+        ground_distance_m=ground,
+        ground_method=method,
+        plant_mask_source=mask_source,
+        qc=qc,
+    )

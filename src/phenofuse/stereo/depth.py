@@ -1,0 +1,135 @@
+"""Depth, 3-D points and height in the left camera's original pixel grid.
+
+* Depth ``z = b * f / d`` (thesis Eq. 2), ``b`` the baseline (m), ``f`` the rectified focal
+  length (px), ``d`` the disparity in full-resolution rectified px.
+* The disparity is computed on the rectified (and binned) grid; every original left pixel
+  is sent to its rectified position (undistortion + the rectifying rotation ``R1``), the
+  disparity is sampled there (bilinear; a gap among the four neighbours gives a gap), the
+  rectified 3-D point is rebuilt and rotated back into the left camera frame. Depth is that
+  point's ``z`` in the left camera frame.
+* Height ``= camera-ground distance - depth``: the ground is taken perpendicular to the left
+  camera's optical axis (nadir pod), at the distance given in the configuration or estimated
+  from visible soil pixels (median of their depths, a robust statistic).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from phenofuse.stereo.rectify import Rectification
+
+
+def depth_from_disparity(
+    disparity: np.ndarray, focal_px: float, baseline_m: float, scale: float = 1.0
+) -> np.ndarray:
+    """Depth ``z = b f / d`` of a disparity map.
+
+    Parameters
+    ----------
+    disparity
+        Disparity map (px of the matching grid), NaN = none.
+    focal_px
+        Rectified focal length at full resolution (px).
+    baseline_m
+        Stereo baseline (m).
+    scale
+        Full-resolution px per matching-grid px (the binning factor).
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 depth (m), NaN where the disparity is missing or not positive.
+    """
+    d = np.asarray(disparity, dtype=np.float32) * np.float32(scale)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.float32(focal_px * baseline_m) / d
+    z[~(d > 0)] = np.nan
+    return z.astype(np.float32)
+
+
+def left_points(
+    disparity: np.ndarray, rectification: Rectification, binning: int = 1
+) -> np.ndarray:
+    """3-D point seen by every original left pixel, in the left camera frame.
+
+    Parameters
+    ----------
+    disparity
+        float32 disparity on the rectified grid binned by ``binning`` (px of that grid),
+        NaN = none.
+    rectification
+        The pair's rectification.
+    binning
+        Binning factor between the rectified images and the matching grid.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 ``H x W x 3`` points (x, y, z) in metres in the left camera frame, NaN where
+        no disparity is available; ``H x W`` is the original left image size.
+    """
+    coords = rectification.left_rectified_coords()
+    off = (binning - 1) / 2.0
+    mx = (coords[..., 0] - off) / binning
+    my = (coords[..., 1] - off) / binning
+    d = cv2.remap(
+        np.asarray(disparity, dtype=np.float32),
+        mx,
+        my,
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=float("nan"),
+    )
+    f = rectification.focal_px
+    cx, cy = rectification.principal_point
+    z = depth_from_disparity(d, f, rectification.baseline_m, scale=binning)
+    rect = np.empty(z.shape + (3,), np.float32)
+    rect[..., 0] = (coords[..., 0] - cx) * z / f
+    rect[..., 1] = (coords[..., 1] - cy) * z / f
+    rect[..., 2] = z
+    # rectified = R1 @ left  ->  left = R1^T @ rectified (row vectors: rect @ R1)
+    return (rect.reshape(-1, 3) @ rectification.R1.astype(np.float32)).reshape(rect.shape)
+
+
+def estimate_ground_distance(
+    depth: np.ndarray,
+    soil_mask: np.ndarray | None,
+    min_soil_fraction: float = 0.05,
+    fallback_percentile: float = 99.0,
+) -> tuple[float, str]:
+    """Camera-ground distance from the depth of visible soil.
+
+    Parameters
+    ----------
+    depth
+        float32 depth map (m), NaN = none.
+    soil_mask
+        Boolean mask of soil (non-plant) pixels, or None when unknown.
+    min_soil_fraction
+        Share of the image that must be soil with a depth for the soil estimate.
+    fallback_percentile
+        Percentile of all valid depths used otherwise (the deepest surfaces seen).
+
+    Returns
+    -------
+    distance : float
+        Camera-ground distance (m), NaN when no depth at all is available.
+    method : str
+        ``"soil_median"`` (median depth of soil pixels) or ``"depth_p<percentile>"``
+        (fallback) or ``"unavailable"``.
+    """
+    finite = np.isfinite(depth)
+    if soil_mask is not None:
+        soil = finite & soil_mask
+        if soil.sum() >= min_soil_fraction * depth.size and soil.any():
+            return float(np.median(depth[soil])), "soil_median"
+    if not finite.any():
+        return float("nan"), "unavailable"
+    p = float(np.percentile(depth[finite], fallback_percentile))
+    return p, f"depth_p{fallback_percentile:g}"
+
+
+def height_map(depth: np.ndarray, ground_distance_m: float) -> np.ndarray:
+    """Height above the ground ``= ground_distance_m - depth`` (float32 m, NaN kept)."""
+    return (np.float32(ground_distance_m) - np.asarray(depth, dtype=np.float32)).astype(np.float32)

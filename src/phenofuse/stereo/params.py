@@ -1,0 +1,252 @@
+"""Parameters of the stereo stage (``[stereo_matching]`` table, SPEC §2).
+
+Defaults come from the thesis (Ch. IV): rectification (Bouguet), 2 x 2 averaging to
+1280 x 1024, OpenCV SGBM with a 9-px block for 8-bit input (15 px for 12-bit), uniqueness 5,
+disparity range widened automatically when the disparity histogram piles up at its maximum,
+gap filling by WLS or by Yun's neighbourhood interpolation, plausible top 0.6 m below the
+cameras.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from phenofuse.config import Section, field
+
+
+class StereoParams(Section):
+    """Stereo matching, gap filling, depth, height and 3-D descriptors of the RGB pair."""
+
+    # Input conversion ------------------------------------------------------------------
+    bit_depth: int | None = field(
+        None,
+        description="Bits per sample of the input images; None = from the dtype "
+        "(uint8 -> 8, uint16 -> 16, float -> 16)",
+        unit="bit",
+        ge=1,
+        le=32,
+    )
+    contrast_low_pct: float = field(
+        0.5,
+        description="Percentile of the pair's joint histogram mapped to 0 when > 8-bit "
+        "input is converted to 8 bits (linear stretch, same mapping for both images)",
+        unit="%",
+        ge=0,
+        lt=50,
+    )
+    contrast_high_pct: float = field(
+        99.5,
+        description="Percentile of the pair's joint histogram mapped to 255 when > 8-bit "
+        "input is converted to 8 bits",
+        unit="%",
+        gt=50,
+        le=100,
+    )
+    binning: int = field(
+        2,
+        description="Average the rectified grey images over binning x binning squares before "
+        "matching (thesis: 2 -> 1280 x 1024); 1 = full resolution",
+        ge=1,
+        le=8,
+    )
+    rectify_alpha: float = field(
+        0.0,
+        description="cv2.stereoRectify free scaling: 0 = only valid pixels, 1 = all source "
+        "pixels kept",
+        ge=-1,
+        le=1,
+    )
+
+    # SGBM -------------------------------------------------------------------------------
+    block_size_8bit: int = field(
+        9, description="SGBM matching block for 8-bit input (thesis optimum)", unit="px", ge=1
+    )
+    block_size_high_bit: int = field(
+        15,
+        description="SGBM matching block for input deeper than 8 bits (thesis: 15 for 12-bit)",
+        unit="px",
+        ge=1,
+    )
+    block_size: int | None = field(
+        None,
+        description="Force the SGBM block size whatever the bit depth; None = from bit depth",
+        unit="px",
+        ge=1,
+    )
+    p1: int | None = field(
+        None,
+        description="SGBM penalty for disparity changes of 1 px; None = 8 * block_size^2",
+        ge=0,
+    )
+    p2: int | None = field(
+        None,
+        description="SGBM penalty for larger disparity changes; None = 32 * block_size^2",
+        ge=0,
+    )
+    uniqueness_ratio: int = field(
+        5, description="SGBM uniqueness margin (thesis: 5)", unit="%", ge=0, le=100
+    )
+    min_disparity: int = field(
+        0, description="Smallest disparity searched, in matching-grid px (after binning)", unit="px"
+    )
+    num_disparities: int = field(
+        64,
+        description="Width of the disparity search range in matching-grid px (multiple of 16)",
+        unit="px",
+        ge=16,
+        multiple_of=16,
+    )
+    auto_widen: bool = field(
+        True,
+        description="Widen the disparity range and match again when the disparity histogram "
+        "piles up at its upper limit (thesis Ch. IV §3.2)",
+    )
+    widen_fraction: float = field(
+        0.005,
+        description="Share of valid disparities within 2 px of the upper limit that triggers "
+        "widening",
+        ge=0,
+        le=1,
+    )
+    widen_step: int = field(
+        32, description="Disparities added at each widening", unit="px", ge=16, multiple_of=16
+    )
+    max_num_disparities: int = field(
+        256, description="Largest disparity range reached by widening", unit="px", ge=16
+    )
+    lr_max_diff: int = field(
+        1,
+        description="Left-right consistency: largest difference between the left and the "
+        "back-matched right disparity (SGBM disp12MaxDiff); -1 = no check",
+        unit="px",
+        ge=-1,
+    )
+    speckle_window_size: int = field(
+        100,
+        description="Largest connected disparity blob treated as a speckle and removed; 0 = off",
+        unit="px",
+        ge=0,
+    )
+    speckle_range: int = field(
+        2, description="Disparity variation inside one connected blob", unit="px", ge=0
+    )
+    mode: Literal["sgbm", "hh", "sgbm_3way", "hh4"] = field(
+        "sgbm_3way",
+        description="OpenCV SGBM mode: sgbm (5 directions), hh (8, full DP), sgbm_3way "
+        "(fastest), hh4",
+    )
+
+    subpixel_refine: bool = field(
+        True,
+        description="Refine SGBM's sub-pixel disparities by local Gauss-Newton steps (removes "
+        "the pull towards integer disparities)",
+    )
+    refine_window: int = field(9, description="Window of the sub-pixel refinement", unit="px", ge=3)
+    refine_iterations: int = field(2, description="Sub-pixel refinement passes", ge=1)
+
+    # Gap filling -------------------------------------------------------------------------
+    fill: Literal["wls", "yun", "none"] = field(
+        "yun",
+        description="Gap filling: wls (cv2.ximgproc, Min et al. 2014; fills everything, may "
+        "extrapolate), yun (interpolate only where enough neighbours are valid) or none",
+    )
+    wls_lambda: float = field(8000.0, description="WLS filter smoothness (lambda)", ge=0)
+    wls_sigma_color: float = field(
+        1.5, description="WLS filter sensitivity to image edges (sigma colour)", gt=0
+    )
+    yun_window: int = field(
+        7, description="Side of the neighbourhood examined around a gap pixel", unit="px", ge=3
+    )
+    yun_min_valid: float = field(
+        0.5,
+        description="Share of valid pixels the neighbourhood needs before a gap pixel is filled",
+        gt=0,
+        le=1,
+    )
+    yun_iterations: int = field(
+        3, description="Filling passes (each pass can use pixels filled by the previous)", ge=1
+    )
+
+    # Depth and height --------------------------------------------------------------------
+    camera_ground_distance_m: float | None = field(
+        None,
+        description="Distance from the left camera to the ground along its optical axis; "
+        "None = estimated from visible soil pixels",
+        unit="m",
+        gt=0,
+    )
+    min_soil_fraction: float = field(
+        0.05,
+        description="Share of the image that must be soil with a valid depth before the ground "
+        "distance is estimated from soil (else from the deepest valid pixels)",
+        ge=0,
+        le=1,
+    )
+    ground_fallback_percentile: float = field(
+        99.0,
+        description="Percentile of all valid depths used as ground distance when too little soil "
+        "is visible",
+        unit="%",
+        gt=50,
+        le=100,
+    )
+    exr_threshold: float = field(
+        0.05,
+        description="Excess Red threshold of the RGB plant mask used when no plant mask is given",
+        ge=-1,
+        le=1,
+    )
+    plausible_min_distance_m: float = field(
+        0.6,
+        description="Plausible top of the canopy, as a distance below the cameras (thesis: "
+        "0.6 m); heights between the ground and it are plausible",
+        unit="m",
+        ge=0,
+    )
+
+    # 3-D descriptors ---------------------------------------------------------------------
+    leaf_angle_window: int = field(
+        31,
+        description="Side of the pixel window whose 3-D leaf points are fitted by a plane",
+        unit="px",
+        ge=3,
+    )
+    leaf_angle_min_fraction: float = field(
+        0.6,
+        description="Share of the window that must be leaf pixels with a depth to fit a plane",
+        gt=0,
+        le=1,
+    )
+    leaf_angle_max_residual_m: float | None = field(
+        0.002,
+        description="Plane fits whose points deviate more than this from the plane (RMS) are "
+        "discarded (depth edges, mixed surfaces); None keeps all",
+        unit="m",
+        gt=0,
+    )
+    leaf_angle_stride: int = field(
+        4, description="Plane fits are evaluated every stride pixels", unit="px", ge=1
+    )
+    leaf_angle_bin_deg: float = field(
+        10.0, description="Bin width of the leaf zenith-angle distribution", unit="deg", gt=0, le=90
+    )
+    min_ear_pixels: int = field(
+        20,
+        description="Smallest ear object (with heights) used for the ear-top height",
+        unit="px",
+        ge=1,
+    )
+    min_plant_pixels: int = field(
+        100,
+        description="Fewest plant pixels with a height needed to report height descriptors",
+        unit="px",
+        ge=1,
+    )
+
+    def sgbm_block_size(self, bit_depth: int) -> int:
+        """Block size for an input of ``bit_depth`` bits (odd, px)."""
+        if self.block_size is not None:
+            size = self.block_size
+        else:
+            size = self.block_size_8bit if bit_depth <= 8 else self.block_size_high_bit
+        return size if size % 2 == 1 else size + 1
