@@ -1,0 +1,487 @@
+"""Write a complete synthetic campaign folder (data contract of DESIGN.md) plus ``truth/``."""
+
+from __future__ import annotations
+
+import csv
+import json
+from datetime import date, datetime, time, timedelta
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import tifffile
+import tomli_w
+
+from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
+from phenofuse.simulate import targets as tg
+from phenofuse.simulate.api import vpd_kpa
+from phenofuse.simulate.capture import render_rig, scene_extent
+from phenofuse.simulate.crop import (
+    crop_state,
+    daily_mean_temperature,
+    date_of_stage,
+    reference_rows,
+    thermal_time,
+    tt_from_bbch,
+)
+from phenofuse.simulate.light import light_at
+from phenofuse.simulate.params import SimulationParams
+from phenofuse.simulate.render import ThermalInputs
+from phenofuse.simulate.rig import thesis_rig_dict
+from phenofuse.simulate.scene import build_scene
+from phenofuse.simulate.spectra import WAVELENGTHS
+from phenofuse.simulate.truth import write_capture_truth
+
+#: Fertilisation x protection scenarios of trial 20-FP (thesis Table 5).
+TABLE5 = [
+    (n, f)
+    for f in ("", "39", "32-55", "32-39-65")
+    for n in ((40, 40, 40), (60, 60, 60), (80, 60, 60), (100, 80, 80))
+]
+
+
+def preset_params(preset: str, seed: int = 0) -> SimulationParams:
+    """Parameters of a preset: ``small``, ``trial`` or ``calibration``."""
+    p = SimulationParams(seed=seed)
+    if preset == "small":
+        p.sensor.resolution_scale = 0.25
+        p.campaign.name = "sim-small"
+    elif preset == "trial":
+        p.sensor.resolution_scale = 0.5
+        p.campaign.name = "sim-trial-20FP"
+        p.campaign.trial = "20-FP"
+        p.campaign.variety = "Vertikal"
+        p.campaign.sowing_date = "2019-11-05"
+        p.campaign.treatments = [list(map(float, n)) for n, _ in TABLE5]
+        p.campaign.fungicide = [f for _, f in TABLE5]
+        p.campaign.stages_bbch = [30.0, 39.0, 65.0, 75.0, 85.0]
+        p.campaign.cloudiness_per_date = [0.0, 0.5, 0.1, 0.8, 0.2]
+        p.campaign.captures_per_plot = 2
+    elif preset == "calibration":
+        p.sensor.resolution_scale = 0.25
+        p.campaign.name = "sim-calibration"
+    else:
+        raise ValueError(f"unknown preset {preset!r}: choose small, trial or calibration")
+    return p
+
+
+def _apply_overrides(p: SimulationParams, overrides: dict) -> SimulationParams:
+    """Apply ``section__field=value`` or plain ``field=value`` overrides (searched in every
+    section)."""
+    data = p.model_dump()
+    for key, value in overrides.items():
+        if "__" in key:
+            sec, fld = key.split("__", 1)
+            data[sec][fld] = value
+            continue
+        if key in data:
+            data[key] = value
+            continue
+        for sec in ("campaign", "sensor", "scene", "light", "calibration"):
+            if key in data[sec]:
+                data[sec][key] = value
+                break
+        else:
+            raise KeyError(f"unknown simulation parameter {key!r}")
+    return SimulationParams.model_validate(data)
+
+
+def _write_toml(path: Path, data: dict) -> None:
+    path.write_bytes(tomli_w.dumps(data).encode())
+
+
+def _weather(
+    p: SimulationParams, sowing: date, last: date, capture_days: list[date]
+) -> pd.DataFrame:
+    """Hourly weather over the season plus 5-minute records on capture days."""
+    import pvlib
+
+    c = p.campaign
+    tz = c.timezone
+    hourly = pd.date_range(
+        pd.Timestamp(sowing, tz=tz),
+        pd.Timestamp(last + timedelta(days=1), tz=tz),
+        freq="1h",
+        inclusive="left",
+    )
+    fine = [
+        pd.date_range(
+            pd.Timestamp(d, tz=tz) + pd.Timedelta(hours=9),
+            pd.Timestamp(d, tz=tz) + pd.Timedelta(hours=16),
+            freq="5min",
+        )
+        for d in capture_days
+    ]
+    times = hourly
+    for f in fine:
+        times = times.union(f)
+    rng = np.random.default_rng([p.seed, 17])
+    loc = pvlib.location.Location(c.latitude, c.longitude, tz, c.elevation_m)
+    cs = loc.get_clearsky(times, model="simplified_solis")
+    days = np.array([t.date() for t in times])
+    tmean = np.array([daily_mean_temperature(d, p.seed) for d in days])
+    hour = np.array([t.hour + t.minute / 60 for t in times])
+    t_air = tmean + 4.0 * np.sin(2 * np.pi * (hour - 9) / 24)
+    rh = np.clip(
+        75 - 20 * np.sin(2 * np.pi * (hour - 9) / 24) + rng.normal(0, 5, len(times)), 30, 100
+    )
+    wind = np.clip(2.5 + rng.normal(0, 1.0, len(times)), 0.2, None)
+    cloud_day = {d: float(np.clip(rng.beta(1.2, 1.5), 0, 1)) for d in sorted(set(days))}
+    for i, d in enumerate(capture_days):
+        cloud_day[d] = p.campaign.cloudiness_per_date[i % len(p.campaign.cloudiness_per_date)]
+    cloud = np.array([cloud_day[d] for d in days])
+    k_dir = (1 - cloud) ** 1.5
+    ghi = cs["ghi"].values * (1 - 0.75 * cloud**3.4)
+    zen = loc.get_solarposition(times)["apparent_zenith"].values
+    mu = np.clip(np.cos(np.radians(zen)), 0, None)
+    direct = cs["dni"].values * k_dir * mu
+    diffuse = np.clip(ghi - direct, 0, None)
+    rain = np.where(rng.uniform(size=len(times)) < 0.05, rng.exponential(1.0, len(times)), 0.0)
+    return pd.DataFrame(
+        {
+            "time": [t.isoformat() for t in times],
+            "air_temperature_c": np.round(t_air, 2),
+            "relative_humidity_pct": np.round(rh, 1),
+            "wind_speed_m_s": np.round(wind, 2),
+            "sw_direct_w_m2": np.round(direct, 1),
+            "sw_diffuse_w_m2": np.round(diffuse, 1),
+            "precipitation_mm": np.round(rain, 2),
+            "_date": days,
+        }
+    )
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tifffile.imwrite(path, image, photometric="rgb" if image.ndim == 3 else "minisblack")
+
+
+def _write_ils(path: Path, spectrum: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["wavelength_nm", "irradiance_w_m2_nm"])
+        for wl, e in zip(WAVELENGTHS, spectrum, strict=True):
+            w.writerow([f"{wl:.1f}", f"{e:.6f}"])
+
+
+def simulate_campaign(
+    out_dir: str | Path, preset: str = "small", seed: int = 0, **overrides
+) -> Path:
+    """Simulate a campaign folder and its ground truth.
+
+    Parameters
+    ----------
+    out_dir
+        Folder to write (created).
+    preset
+        ``"small"`` (2 plots x 2 dates x 2 captures, quarter resolution), ``"trial"``
+        (trial 20-FP, 16 scenarios x 5 dates x 2 captures, half resolution) or
+        ``"calibration"`` (chessboards, heated-disk target, panel exposure series).
+    seed
+        Seed of every random draw.
+    **overrides
+        Any :class:`~phenofuse.simulate.params.SimulationParams` field, by name
+        (``resolution_scale=0.5``) or as ``section__field`` (``campaign__blocks=2``).
+
+    Returns
+    -------
+    pathlib.Path
+        Path of the written ``campaign.toml``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    p = _apply_overrides(preset_params(preset, seed), overrides)
+    if preset == "calibration":
+        from phenofuse.simulate.calibration import write_calibration_set
+
+        return write_calibration_set(out, p)
+    return _write_campaign(out, p)
+
+
+def _rig(p: SimulationParams) -> dict:
+    return thesis_rig_dict(
+        p.sensor.resolution_scale,
+        distortion_k1=p.sensor.distortion_k1 if p.sensor.distortion else 0.0,
+        response_model=p.sensor.response_model,
+        polynomial_c2_ratio=p.sensor.polynomial_c2_ratio,
+    )
+
+
+def write_common(out: Path, p: SimulationParams, rig_dict: dict, extra_paths: dict) -> Path:
+    """Write rig.toml, panel.toml and campaign.toml; return the campaign.toml path."""
+    c = p.campaign
+    _write_toml(out / "rig.toml", rig_dict)
+    _write_toml(out / "panel.toml", tg.panel_toml_dict())
+    camp = {
+        "campaign": {"name": c.name, "description": f"phenofuse simulator, seed {p.seed}"},
+        "site": {
+            "latitude": c.latitude,
+            "longitude": c.longitude,
+            "elevation_m": c.elevation_m,
+            "timezone": c.timezone,
+        },
+        "paths": {
+            "rig": "rig.toml",
+            "captures": "captures.csv",
+            "plots": "plots.csv",
+            "output": "results",
+            "panel": "panel.toml",
+            **extra_paths,
+        },
+    }
+    _write_toml(out / "campaign.toml", camp)
+    CampaignConfig.load(out / "campaign.toml")
+    RigConfig.load(out / "rig.toml")
+    PanelConfig.load(out / "panel.toml")
+    return out / "campaign.toml"
+
+
+def _write_campaign(out: Path, p: SimulationParams) -> Path:
+    c = p.campaign
+    rig_dict = _rig(p)
+    rig = RigConfig.model_validate(rig_dict)
+    sensors = list(rig.cameras)
+    sowing = date.fromisoformat(c.sowing_date)
+    days = [date_of_stage(sowing, b, p.seed) for b in c.stages_bbch]
+    weather = _weather(p, sowing, max(days), days)
+    wcols = [k for k in weather.columns if not k.startswith("_")]
+    weather[wcols].to_csv(out / "weather.csv", index=False)
+
+    plots = []
+    k = 0
+    for blk in range(1, c.blocks + 1):
+        for ti, (n, f) in enumerate(zip(c.treatments, c.fungicide, strict=True)):
+            k += 1
+            plots.append(
+                {
+                    "plot_id": f"P{k:03d}",
+                    "trial": c.trial,
+                    "block": blk,
+                    "treatment": f"T{ti + 1:02d}",
+                    "n_tillering": n[0],
+                    "n_stem": n[1],
+                    "n_flag": n[2],
+                    "fungicide": f,
+                    "sowing_date": c.sowing_date,
+                    "variety": c.variety,
+                }
+            )
+    pd.DataFrame(plots).to_csv(out / "plots.csv", index=False)
+
+    extent = scene_extent(thesis_rig_dict_full(), p.scene.camera_height_m, p.scene.margin_m)
+    capture_rows, truth_rows, ref_rows, crop_rows = [], [], [], []
+    rng_date = np.random.default_rng([p.seed, 3])
+    miscal = {
+        d.isoformat(): float(1 + rng_date.normal(0, p.light.ils_miscalibration_sd)) for d in days
+    }
+    final_tt = tt_from_bbch(89)
+    cap_no = 0
+    for di, day in enumerate(days):
+        cloud_date = c.cloudiness_per_date[di % len(c.cloudiness_per_date)]
+        t_start = pd.Timestamp(datetime.combine(day, time(0, 0)), tz=c.timezone) + pd.Timedelta(
+            hours=c.start_hour
+        )
+        wday = weather[weather["_date"] == day]
+        tt = thermal_time(sowing, day, p.seed)
+        rain_3d = weather[(weather["_date"] <= day) & (weather["_date"] > day - timedelta(days=3))][
+            "precipitation_mm"
+        ].sum()
+        moisture = float(np.clip(0.15 + rain_3d / 15.0, 0, 1))
+        seq = []
+        if c.panel_captures:
+            seq.append(("panel", None, 0))
+        for pl in plots:
+            for pos in range(c.captures_per_plot):
+                seq.append(("canopy", pl, pos))
+        if c.panel_captures:
+            seq.append(("panel", None, 1))
+        rng_cap = np.random.default_rng([p.seed, di, 11])
+        for si, (kind, pl, pos) in enumerate(seq):
+            when = t_start + pd.Timedelta(seconds=si * c.capture_interval_s)
+            cap_no += 1
+            cid = f"C{cap_no:04d}"
+            cloud = float(
+                np.clip(cloud_date + (rng_cap.normal(0, 0.05) if cloud_date > 0 else 0.0), 0, 1)
+            )
+            light = light_at(
+                when,
+                c.latitude,
+                c.longitude,
+                c.elevation_m,
+                cloud,
+                p.light.aerosol_turbidity_500nm,
+                p.light.precipitable_water_cm,
+                p.light.ozone_atm_cm,
+            )
+            wrow = _nearest_weather(wday, when)
+            thermal = ThermalInputs(
+                air_temperature_c=float(wrow["air_temperature_c"]),
+                vpd_kpa=vpd_kpa(
+                    float(wrow["air_temperature_c"]), float(wrow["relative_humidity_pct"])
+                ),
+                water_stress=0.1,
+                sky_temperature_c=float(wrow["air_temperature_c"]) - 20.0 * (1 - cloud) - 2.0,
+                soil_moisture=moisture,
+            )
+            if kind == "canopy":
+                pi_ = plots.index(pl)
+                crop = crop_state(
+                    tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"]
+                )
+                scene = build_scene(
+                    crop,
+                    extent,
+                    p.scene,
+                    seed=_seed(p.seed, pi_, pos, di),
+                    layout_seed=_seed(p.seed, pi_, pos),
+                    soil_moisture=moisture,
+                    wind_speed_m_s=float(wrow["wind_speed_m_s"]),
+                )
+            else:
+                tex, names, rhos = tg.panel_texture(5)
+                scene = tg.scene_with_target(
+                    tex,
+                    names,
+                    rhos,
+                    extent,
+                    p.scene,
+                    distance_m=1.0,
+                    centre_xy=(
+                        float(rng_cap.uniform(-0.05, 0.05)),
+                        float(rng_cap.uniform(-0.04, 0.04)),
+                    ),
+                    rotation_deg=(
+                        float(rng_cap.normal(0, 2)),
+                        float(rng_cap.normal(0, 2)),
+                        float(rng_cap.uniform(-15, 15)),
+                    ),
+                    soil_moisture=moisture,
+                    seed=p.seed + cap_no,
+                )
+            rng = np.random.default_rng([p.seed, cap_no, 5])
+            cap = render_rig(
+                rig,
+                scene,
+                light,
+                p.sensor,
+                p.light,
+                thermal,
+                p.scene.heading_deg,
+                rng,
+                correspondence=c.write_correspondence and kind == "canopy",
+            )
+            row = {
+                "capture_id": cid,
+                "plot_id": pl["plot_id"] if pl else "",
+                "time": when.isoformat(),
+                "kind": kind,
+            }
+            for s in sensors:
+                rel = f"images/{day.isoformat()}/{cid}_{s}.tif"
+                _write_image(out / rel, cap.images[s])
+                row[s] = rel
+            for s in sensors:
+                row[f"exposure_{s}"] = "" if cap.exposures[s] is None else f"{cap.exposures[s]:.6f}"
+            ils_rel = f"ils/{day.isoformat()}/{cid}.csv"
+            _write_ils(out / ils_rel, light.global_horizontal * miscal[day.isoformat()])
+            row["ils"] = ils_rel
+            capture_rows.append(row)
+            sc_ = write_capture_truth(
+                cap, out / "truth" / cid, correspondence=c.write_correspondence and kind == "canopy"
+            )
+            flat = {
+                "capture_id": cid,
+                "plot_id": row["plot_id"],
+                "kind": kind,
+                "time": row["time"],
+                "date": day.isoformat(),
+                "ils_miscalibration": miscal[day.isoformat()],
+                "soil_moisture": moisture,
+            }
+            for key, val in sc_.items():
+                if isinstance(val, (int, float)) or val is None:
+                    flat[key] = val
+            for band, organs in sc_.get("brf", {}).items():
+                for o, v in organs.items():
+                    flat[f"brf_{band}_{o}"] = v
+            for o, ind in (sc_.get("indices") or {}).items():
+                for kname, v in (ind or {}).items():
+                    flat[f"{kname}_{o}"] = v
+            for kname, v in sc_.get("cwsi_inputs", {}).items():
+                flat[kname] = v
+            truth_rows.append(flat)
+        for pi_, pl in enumerate(plots):
+            crop = crop_state(tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"])
+            final = crop_state(
+                final_tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"]
+            ).yield_t_ha
+            rrng = np.random.default_rng([p.seed, pi_, di, 23])
+            for var, val, unit in reference_rows(crop, rrng, final):
+                ref_rows.append(
+                    {
+                        "plot_id": pl["plot_id"],
+                        "date": day.isoformat(),
+                        "variable": var,
+                        "value": round(val, 4),
+                        "unit": unit,
+                    }
+                )
+            crop_rows.append(
+                {
+                    "plot_id": pl["plot_id"],
+                    "date": day.isoformat(),
+                    **crop.as_dict(),
+                    "final_yield_t_ha": final,
+                }
+            )
+
+    cap_df = pd.DataFrame(capture_rows)
+    cols = [
+        "capture_id",
+        "plot_id",
+        "time",
+        "kind",
+        *sensors,
+        *[f"exposure_{s}" for s in sensors],
+        "ils",
+    ]
+    cap_df[cols].to_csv(out / "captures.csv", index=False)
+    pd.DataFrame(ref_rows).to_csv(out / "references.csv", index=False)
+    (out / "truth").mkdir(exist_ok=True)
+    pd.DataFrame(truth_rows).to_csv(out / "truth" / "captures.csv", index=False)
+    pd.DataFrame(crop_rows).to_csv(out / "truth" / "crop.csv", index=False)
+    (out / "truth" / "campaign.json").write_text(
+        json.dumps(
+            {
+                "seed": p.seed,
+                "params": p.model_dump(),
+                "dates": [d.isoformat() for d in days],
+                "ils_miscalibration": miscal,
+                "scene_extent_m": list(extent),
+            },
+            indent=1,
+            default=str,
+        )
+    )
+    return write_common(
+        out, p, rig_dict, {"weather": "weather.csv", "references": "references.csv"}
+    )
+
+
+def thesis_rig_dict_full() -> RigConfig:
+    """Full-resolution rig (the scene footprint does not depend on the resolution)."""
+    return RigConfig.model_validate(thesis_rig_dict(1.0))
+
+
+def _nearest_weather(wday: pd.DataFrame, when: pd.Timestamp) -> pd.Series:
+    t = pd.to_datetime(wday["time"], utc=True)
+    i = int(np.argmin(np.abs((t - when.tz_convert("UTC")).dt.total_seconds().values)))
+    return wday.iloc[i]
+
+
+def _seed(*keys: int) -> int:
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0])
+
+
+__all__ = ["simulate_campaign", "preset_params"]

@@ -1,0 +1,293 @@
+"""One capture: every camera of the rig rendered at its trigger time, plus the sensor model.
+
+Sensor model (the radiometric convention the BRF stage inverts, SPEC §5)::
+
+    E_band = ∫ E(λ) dλ over [band − width/2, band + width/2]   (true ILS spectrum)
+    Hlens  = g_vig · ρ_eff · E_band · t / π                     (J m-2)
+    DN     = Σ c_k Hlens^k                                       (rig.toml coefficients)
+
+then shot noise (Poisson in electrons, ``full_well_e`` at full scale), read noise
+(Gaussian, DN), rounding and saturation at ``2^bit_depth − 1``.  RGB channels use the
+Gaussian sensitivities of :mod:`phenofuse.simulate.spectra` in place of the rectangular
+filter: ``E_c = ∫ E(λ) S_c(λ) dλ``.  Exposure times come from an auto-exposure that puts
+the 99.5th percentile of the noise-free DN at ``target_dn_fraction`` of full scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from phenofuse.config import CameraConfig, RigConfig
+from phenofuse.geometry import PinholeCamera
+from phenofuse.simulate import scene as sc
+from phenofuse.simulate.light import Light, sun_vector_rig
+from phenofuse.simulate.params import LightParams, SensorParams
+from phenofuse.simulate.render import (
+    CameraRender,
+    ThermalInputs,
+    Tracer,
+    apparent_temperature,
+    render_camera,
+    sky_volume,
+)
+from phenofuse.simulate.rig import group_of
+from phenofuse.simulate.spectra import WAVELENGTHS, band_integral, channel_weights
+
+
+def camera_weights(cam: CameraConfig) -> np.ndarray:
+    """Spectral channel weights (C, L) of a camera (thermal: a broadband placeholder)."""
+    if cam.kind == "thermal":
+        return np.ones((1, len(WAVELENGTHS)))
+    return channel_weights(cam.kind, cam.band_nm, cam.bandwidth_nm)
+
+
+def band_irradiance(cam: CameraConfig, spectrum: np.ndarray) -> np.ndarray:
+    """Band irradiance E_band (W m-2) per channel of a camera from a spectrum (W m-2 nm-1).
+
+    Mono cameras: the exact integral over the ideal rectangular band (SPEC §1 convention);
+    RGB: ``∫ E S_c dλ`` with the Gaussian sensitivities.
+    """
+    if cam.kind == "mono":
+        lo, hi = cam.band_nm - cam.bandwidth_nm / 2, cam.band_nm + cam.bandwidth_nm / 2
+        return np.atleast_1d(band_integral(WAVELENGTHS, spectrum, lo, hi))
+    return camera_weights(cam) @ spectrum
+
+
+def response(h: np.ndarray, coefficients: list[float]) -> np.ndarray:
+    """DN = Σ c_k H^k (k = 1..n) of the camera response."""
+    out = np.zeros_like(h, dtype=np.float64)
+    for k, c in enumerate(coefficients, start=1):
+        out += c * h**k
+    return out
+
+
+def vignetting_gain(width: int, height: int, strength: float) -> np.ndarray:
+    """Radial gain ``1 − v (r / r_corner)²`` (H, W)."""
+    if strength <= 0:
+        return np.ones((height, width))
+    yy, xx = np.mgrid[0:height, 0:width]
+    r2 = ((xx - (width - 1) / 2) ** 2 + (yy - (height - 1) / 2) ** 2) / (
+        ((width - 1) / 2) ** 2 + ((height - 1) / 2) ** 2
+    )
+    return 1.0 - strength * r2
+
+
+def auto_exposure(refl: np.ndarray, e_band: np.ndarray, cam: CameraConfig, target: float) -> float:
+    """Exposure (s) putting the 99.5th percentile of the ideal DN at ``target`` × full scale."""
+    c1 = cam.response_coefficients[0]
+    hp = np.percentile((refl * e_band[None, None, :]).reshape(-1), 99.5) / np.pi
+    if hp <= 0:
+        return 0.01
+    t = target * cam.max_dn / (c1 * hp)
+    return float(np.clip(round(t, 6), 2e-5, 0.5))
+
+
+def digitise(
+    refl: np.ndarray,
+    e_band: np.ndarray,
+    exposure_s: float,
+    cam: CameraConfig,
+    params: SensorParams,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sensor model: (H, W, C) effective reflectance -> uint16 DN and the noise-free DN.
+
+    Returns
+    -------
+    dn : (H, W) or (H, W, 3) uint16
+    ideal : same shape, float64 noise-free and unquantised DN (before saturation)
+    """
+    gain = vignetting_gain(cam.width, cam.height, params.vignetting)[..., None]
+    h = gain * refl * e_band[None, None, :] * exposure_s / np.pi
+    ideal = response(h, cam.response_coefficients)
+    full = cam.max_dn
+    dn = np.clip(ideal, 0, None)
+    if params.noise:
+        e_per_dn = params.full_well_e / full
+        dn = rng.poisson(dn * e_per_dn) / e_per_dn
+        dn = dn + rng.normal(0, params.read_noise_dn, dn.shape)
+    dn = np.clip(np.round(dn), 0, full).astype(np.uint16)
+    if refl.shape[-1] == 1:
+        return dn[..., 0], ideal[..., 0]
+    return dn, ideal
+
+
+@dataclass
+class CaptureResult:
+    """Everything one rendered capture produced.
+
+    Attributes
+    ----------
+    images : dict sensor -> uint16 DN image (thermal: float32 °C)
+    exposures : dict sensor -> exposure time (s), None for thermal
+    renders : dict sensor -> :class:`~phenofuse.simulate.render.CameraRender` (truth)
+    times : dict sensor -> trigger time offset (s)
+    e_band : dict sensor -> true band irradiance per channel (W m-2)
+    ideal_dn : dict sensor -> noise-free DN (float64)
+    correspondence : dict slave -> (H_m, W_m, 2) float32 slave pixel of each master pixel
+    corr_visible : dict slave -> (H_m, W_m) bool, the point is visible in the slave
+    light : the :class:`~phenofuse.simulate.light.Light`
+    sun_rig : unit vector towards the sun (rig frame)
+    thermal : temperature-model inputs
+    """
+
+    images: dict
+    exposures: dict
+    renders: dict
+    times: dict
+    e_band: dict
+    ideal_dn: dict
+    correspondence: dict
+    corr_visible: dict
+    light: Light
+    sun_rig: np.ndarray
+    thermal: ThermalInputs
+    scene: sc.Scene = field(repr=False)
+    rig: RigConfig = field(repr=False)
+
+
+def render_rig(
+    rig: RigConfig,
+    scene: sc.Scene,
+    light: Light,
+    sensor: SensorParams,
+    light_params: LightParams,
+    thermal: ThermalInputs,
+    heading_deg: float,
+    rng: np.random.Generator,
+    t0: float = 0.0,
+    sensors: list[str] | None = None,
+    correspondence: bool = True,
+) -> CaptureResult:
+    """Render every camera of a rig (or ``sensors``) and apply the sensor model.
+
+    The cameras of a trigger group (RGB pair, multispectral array, thermal) see the scene at
+    ``t0 + time_skew_s[group]``; the wind sway moves the leaves between groups.
+    """
+    names = [n for n in rig.cameras if sensors is None or n in sensors]
+    cams = {n: PinholeCamera.from_config(n, rig.cameras[n]) for n in names}
+    sun = sun_vector_rig(light, heading_deg)
+    glob = light.global_horizontal
+    groups: dict[float, list[str]] = {}
+    times = {}
+    for n in names:
+        t = t0 + float(sensor.time_skew_s.get(group_of(rig.cameras[n].kind), 0.0))
+        times[n] = t
+        groups.setdefault(t, []).append(n)
+    rest_tracer = Tracer(scene.vertices, scene.faces)
+    sky = sky_volume(rest_tracer, scene, light_params.sky_grid_m, light_params.sky_rays)
+    leaf_noise = rng.normal(0, 0.3, max(len(scene.leaf_length), 1))
+    renders: dict[str, CameraRender] = {}
+    positions_by_time = {}
+    for t, members in groups.items():
+        pos = scene.positions_at(t)
+        positions_by_time[t] = pos
+        tracer = rest_tracer if pos is scene.vertices else Tracer(pos, scene.faces)
+        normals = scene.face_normals(pos)
+        for n in members:
+            renders[n] = render_camera(
+                cams[n],
+                scene,
+                tracer,
+                pos,
+                normals,
+                sky,
+                light,
+                sun,
+                camera_weights(rig.cameras[n]),
+                thermal,
+                light_params.canopy_scattering,
+                sensor.distortion,
+                leaf_noise,
+            )
+    images, exposures, e_band, ideal = {}, {}, {}, {}
+    stereo_exposure = None
+    for n in names:
+        cfg = rig.cameras[n]
+        r = renders[n]
+        if cfg.kind == "thermal":
+            env = (
+                r.sky_view * thermal.sky_temperature_c
+                + (1 - r.sky_view) * thermal.air_temperature_c
+            )
+            app = apparent_temperature(r.temperature, r.emissivity, env, cfg.emissivity)
+            app = app + rng.normal(0, sensor.thermal_netd_k, app.shape)
+            images[n] = app.astype(np.float32)
+            exposures[n] = None
+            continue
+        eb = band_irradiance(cfg, glob)
+        e_band[n] = eb
+        if cfg.kind == "rgb" and stereo_exposure is not None:
+            t_exp = stereo_exposure
+        else:
+            t_exp = auto_exposure(r.reflectance, eb, cfg, sensor.target_dn_fraction)
+            if cfg.kind == "rgb":
+                stereo_exposure = t_exp
+        exposures[n] = t_exp
+        images[n], ideal[n] = digitise(r.reflectance, eb, t_exp, cfg, sensor, rng)
+
+    corr, vis = {}, {}
+    master = rig.reference if rig.reference in renders else None
+    if correspondence and master is not None:
+        m = renders[master]
+        hit = m.face >= 0
+        f = np.where(hit, m.face, 0).ravel()
+        bu, bv = m.bary[..., 0].ravel(), m.bary[..., 1].ravel()
+        for n in names:
+            if n == master:
+                continue
+            pos = positions_by_time[times[n]]
+            fv = scene.faces[f]
+            X = (
+                (1 - bu - bv)[:, None] * pos[fv[:, 0]]
+                + bu[:, None] * pos[fv[:, 1]]
+                + bv[:, None] * pos[fv[:, 2]]
+            )
+            xy = cams[n].project(X.astype(float), distort=sensor.distortion)
+            xy[~hit.ravel()] = np.nan
+            xi = np.round(xy[:, 0])
+            yi = np.round(xy[:, 1])
+            inside = (xi >= 0) & (yi >= 0) & (xi < cams[n].width) & (yi < cams[n].height)
+            v = np.zeros(len(f), bool)
+            ii = np.flatnonzero(inside)
+            zs = cams[n].to_camera(X[ii])[:, 2]
+            zr = renders[n].depth[yi[ii].astype(int), xi[ii].astype(int)]
+            v[ii] = np.abs(zr - zs) < 0.005
+            corr[n] = xy.reshape(m.face.shape + (2,)).astype(np.float32)
+            vis[n] = v.reshape(m.face.shape)
+    return CaptureResult(
+        images=images,
+        exposures=exposures,
+        renders=renders,
+        times=times,
+        e_band=e_band,
+        ideal_dn=ideal,
+        correspondence=corr,
+        corr_visible=vis,
+        light=light,
+        sun_rig=sun,
+        thermal=thermal,
+        scene=scene,
+        rig=rig,
+    )
+
+
+def scene_extent(
+    rig: RigConfig, camera_height: float, margin: float
+) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) of the soil patch seen by every camera, plus a margin (m)."""
+    xs, ys = [], []
+    for name, cfg in rig.cameras.items():
+        cam = PinholeCamera.from_config(name, cfg)
+        corners = np.array(
+            [[0, 0], [cam.width - 1, 0], [0, cam.height - 1], [cam.width - 1, cam.height - 1]],
+            float,
+        )
+        d = cam.rays(corners, undistort=False)
+        t = (camera_height - cam.C[2]) / d[:, 2]
+        p = cam.C + d * t[:, None]
+        xs += list(p[:, 0])
+        ys += list(p[:, 1])
+    return (min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin)

@@ -1,0 +1,216 @@
+"""Parameters of the digital twin (scene, crop model, light, sensors, campaign).
+
+Every number is a typed field with a unit and a one-line description; the presets of
+:mod:`phenofuse.simulate.presets` only change some of them.  Defaults follow SPEC.md §0
+(thesis rig and trials) where the thesis gives a value.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from phenofuse.config import Section, field
+
+
+class SceneParams(Section):
+    """Procedural 3-D canopy and soil."""
+
+    row_spacing_m: float = field(0.146, description="Distance between sowing rows", unit="m", gt=0)
+    camera_height_m: float = field(
+        1.6, description="Height of the master camera above the soil surface", unit="m", gt=0
+    )
+    margin_m: float = field(
+        0.25,
+        description="Scene margin around the union of the camera footprints (cast shadows)",
+        unit="m",
+        ge=0,
+    )
+    heading_deg: float = field(
+        0.0,
+        description="Azimuth (clockwise from north) of the image's up direction; rows run "
+        "along the image y axis",
+        unit="deg",
+    )
+    leaf_segments: int = field(8, description="Segments along a leaf ribbon", ge=2)
+    leaf_inclination_mean_deg: float = field(
+        35.0, description="Mean insertion angle of leaves from the vertical", unit="deg"
+    )
+    leaf_inclination_sd_deg: float = field(
+        12.0, description="Standard deviation of the insertion angle", unit="deg", ge=0
+    )
+    leaf_bend_deg: float = field(
+        55.0,
+        description="Extra inclination accumulated from base to tip (leaf curvature) for a "
+        "full-length leaf",
+        unit="deg",
+    )
+    leaf_twist_deg: float = field(
+        60.0, description="Largest twist of a leaf about its midrib from base to tip", unit="deg"
+    )
+    leaf_length_width_ratio: float = field(16.0, description="Leaf length / maximum width", gt=1)
+    spikelets_per_ear: int = field(18, description="Spikelets along the rachis of an ear", ge=4)
+    ear_length_m: float = field(0.085, description="Length of a mature ear", unit="m", gt=0)
+    awns: bool = field(False, description="Draw awns on the spikelets (awned varieties)")
+    awn_length_m: float = field(0.05, description="Length of an awn", unit="m", gt=0)
+    soil_roughness_m: float = field(
+        0.006, description="Standard deviation of the soil microrelief", unit="m", ge=0
+    )
+    clods_per_m2: float = field(60.0, description="Number of soil clods per square metre", ge=0)
+    soil_grid_m: float = field(0.015, description="Soil mesh resolution", unit="m", gt=0)
+    wind_amplitude_m: float = field(
+        0.004,
+        description="Horizontal displacement of a canopy-top organ per m/s of wind speed",
+        unit="m s m-1",
+        ge=0,
+    )
+    wind_frequency_hz: float = field(1.2, description="Frequency of leaf sway", unit="Hz", gt=0)
+
+
+class LightParams(Section):
+    """Sun, sky and incident-light spectrometer."""
+
+    cloudiness: float = field(
+        0.0,
+        description="Cloud cover 0 (clear sky) .. 1 (overcast): scales direct light down and "
+        "moves part of it into the diffuse sky",
+        ge=0,
+        le=1,
+    )
+    aerosol_turbidity_500nm: float = field(
+        0.12, description="Aerosol optical depth at 500 nm (SPECTRL2)", gt=0
+    )
+    precipitable_water_cm: float = field(
+        1.8, description="Precipitable water (SPECTRL2)", unit="cm", gt=0
+    )
+    ozone_atm_cm: float = field(0.31, description="Ozone column (SPECTRL2)", unit="atm-cm", gt=0)
+    ils_miscalibration_sd: float = field(
+        0.03,
+        description="Standard deviation of the per-date multiplicative ILS calibration error "
+        "(recorded spectrum = true spectrum x factor)",
+        ge=0,
+    )
+    canopy_scattering: float = field(
+        0.5,
+        description="Share of the occluded sky replaced by light scattered by the canopy "
+        "(single-parameter multiple-scattering approximation)",
+        ge=0,
+        le=1,
+    )
+    sky_rays: int = field(12, description="Rays per point of the sky-visibility volume", ge=4)
+    sky_grid_m: float = field(
+        0.05, description="Spacing of the sky-visibility volume", unit="m", gt=0
+    )
+
+
+class SensorParams(Section):
+    """Sensor model applied to the rendered radiance."""
+
+    resolution_scale: float = field(
+        1.0, description="Scale of width, height, fx, fy, cx, cy of every camera", gt=0, le=1
+    )
+    response_model: str = field(
+        "linear", description="Camera response written to rig.toml: 'linear' or 'polynomial'"
+    )
+    polynomial_c2_ratio: float = field(
+        -0.15,
+        description="Polynomial option: c2 = ratio * c1 / Hlens_sat (a compressive response)",
+    )
+    target_dn_fraction: float = field(
+        0.75,
+        description="Auto-exposure: the 99.5th percentile of the image reaches this share of "
+        "full scale",
+        gt=0,
+        le=1,
+    )
+    full_well_e: float = field(10000.0, description="Electrons at full scale (shot noise)", gt=0)
+    read_noise_dn: float = field(1.0, description="Read noise standard deviation", unit="DN", ge=0)
+    noise: bool = field(True, description="Add shot and read noise")
+    vignetting: float = field(
+        0.0,
+        description="Vignetting strength: gain = 1 - v * (r / r_corner)^2 (0 = none)",
+        ge=0,
+        le=1,
+    )
+    distortion: bool = field(False, description="Apply the lens distortion of rig.toml")
+    distortion_k1: float = field(
+        -0.08, description="k1 written to rig.toml when distortion is enabled"
+    )
+    time_skew_s: dict[str, float] = Field(
+        default_factory=lambda: {"rgb": 0.0, "ms": 0.0, "thermal": 0.15},
+        description="Trigger delay of each sensor group (rgb pair, multispectral array, "
+        "thermal) after the master trigger (s)",
+    )
+    thermal_netd_k: float = field(0.05, description="Thermal noise (NETD)", unit="K", ge=0)
+    thermal_emissivity: float = field(
+        0.98, description="Emissivity the thermal camera assumes", gt=0, le=1
+    )
+
+
+class CampaignParams(Section):
+    """Which plots, dates and captures a campaign holds."""
+
+    name: str = field("sim-small", description="Campaign name")
+    trial: str = field("21-F", description="Trial id of every plot")
+    variety: str = field("Mentor", description="Variety name")
+    sowing_date: str = field("2020-10-20", description="Sowing date (ISO)")
+    latitude: float = field(50.551, description="Site latitude (Gembloux)", unit="deg")
+    longitude: float = field(4.746, description="Site longitude", unit="deg")
+    elevation_m: float = field(160.0, description="Site elevation", unit="m")
+    timezone: str = field("Europe/Brussels", description="IANA time zone")
+    treatments: list[list[float]] = Field(
+        default_factory=lambda: [[0, 0, 0], [60, 60, 60]],
+        description="N inputs (kgN/ha) at tillering, stem elongation, flag leaf per treatment",
+    )
+    fungicide: list[str] = Field(
+        default_factory=lambda: ["32-39-65", "32-39-65"],
+        description="Fungicide BBCH stages per treatment ('' = unprotected)",
+    )
+    blocks: int = field(1, description="Replicates of every treatment", ge=1)
+    stages_bbch: list[float] = Field(
+        default_factory=lambda: [32.0, 65.0], description="BBCH stage of each imaging date"
+    )
+    captures_per_plot: int = field(2, description="Canopy captures per plot and date", ge=1)
+    start_hour: float = field(
+        11.0, description="Local solar-ish hour of the first capture", unit="h"
+    )
+    capture_interval_s: float = field(15.0, description="Time between captures", unit="s", gt=0)
+    panel_captures: bool = field(True, description="Panel captures at start and end of each date")
+    cloudiness_per_date: list[float] = Field(
+        default_factory=lambda: [0.0, 0.3],
+        description="Cloudiness of each date (cycled when shorter than the dates)",
+    )
+    write_correspondence: bool = field(
+        True, description="Write master -> slave correspondence maps in truth/"
+    )
+
+
+class CalibrationParams(Section):
+    """``--preset calibration``: the inputs of the calibration commands."""
+
+    chessboard_inner: list[int] = Field(
+        default_factory=lambda: [9, 6],
+        description="Inner corners (columns, rows) of the 10 x 7-square chessboard",
+    )
+    chessboard_square_mm: dict[str, float] = Field(
+        default_factory=lambda: {"ms": 24.0, "rgb": 26.0},
+        description="Square side of the multispectral and stereo boards (thesis)",
+    )
+    chessboard_views: int = field(12, description="Chessboard images per camera", ge=3)
+    disk_distances_m: list[float] = Field(
+        default_factory=lambda: [round(1.0 + 0.05 * i, 2) for i in range(25)],
+        description="Distances of the heated-disk target (1.0-2.2 m every 0.05 m)",
+    )
+    disk_temperature_c: float = field(45.0, description="Heated disk temperature", unit="°C")
+    plate_temperature_c: float = field(-5.0, description="Cold plate temperature", unit="°C")
+    response_exposures: int = field(50, description="Panel images for the response curve", ge=3)
+
+
+class SimulationParams(Section):
+    """Everything the simulator needs; ``simulate_campaign(**overrides)`` edits it."""
+
+    seed: int = field(0, description="Seed of every random draw")
+    scene: SceneParams = Field(default_factory=SceneParams)
+    light: LightParams = Field(default_factory=LightParams)
+    sensor: SensorParams = Field(default_factory=SensorParams)
+    campaign: CampaignParams = Field(default_factory=CampaignParams)
+    calibration: CalibrationParams = Field(default_factory=CalibrationParams)

@@ -1,0 +1,255 @@
+"""Ground truth of a rendered capture: per-camera rasters and per-capture scalars.
+
+See ``docs/simulator.md`` for the file layout.  Everything here is computed from the
+noise-free renders (:class:`~phenofuse.simulate.render.CameraRender`) and the scene.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import tifffile
+
+from phenofuse.geometry import PinholeCamera
+from phenofuse.simulate import scene as sc
+from phenofuse.simulate.capture import CaptureResult
+
+ANGLE_BINS = np.arange(0.0, 91.0, 5.0)
+
+
+def ears_truth(cap: CaptureResult, min_pixels: int = 5) -> list[dict]:
+    """Every ear of the scene: 3-D rachis, top height, and per camera its visible box.
+
+    Boxes are ``[x0, y0, x1, y1]`` in pixel coordinates (inclusive pixel centres) of the
+    ear's visible pixels; ``pixels`` is the visible pixel count (0 = hidden or outside).
+    """
+    s = cap.scene
+    out = []
+    if len(s.ear_base) == 0:
+        return out
+    ear_faces = s.face_organ == sc.EAR
+    vz = s.vertices[s.faces[ear_faces]].reshape(-1, 3)[:, 2]
+    obj = np.repeat(s.face_object[ear_faces], 3)
+    zmin = np.full(len(s.ear_base), np.inf)
+    np.minimum.at(zmin, obj, vz)
+    top = s.camera_height - zmin
+    boxes = {}
+    for name, r in cap.renders.items():
+        ids = r.ear_id.ravel()
+        sel = ids >= 0
+        if not np.any(sel):
+            boxes[name] = None
+            continue
+        H, W = r.ear_id.shape
+        yy, xx = np.divmod(np.flatnonzero(sel), W)
+        e = ids[sel]
+        n = len(s.ear_base)
+        cnt = np.bincount(e, minlength=n)
+        x0 = np.full(n, W)
+        y0 = np.full(n, H)
+        x1 = np.full(n, -1)
+        y1 = np.full(n, -1)
+        np.minimum.at(x0, e, xx)
+        np.minimum.at(y0, e, yy)
+        np.maximum.at(x1, e, xx)
+        np.maximum.at(y1, e, yy)
+        boxes[name] = (cnt, x0, y0, x1, y1)
+    for i in range(len(s.ear_base)):
+        centre = 0.5 * (s.ear_base[i] + s.ear_tip[i])
+        rec = {
+            "ear_id": i,
+            "base_m": [round(float(v), 5) for v in s.ear_base[i]],
+            "tip_m": [round(float(v), 5) for v in s.ear_tip[i]],
+            "centre_m": [round(float(v), 5) for v in centre],
+            "top_height_m": round(float(top[i]), 5),
+            "cameras": {},
+        }
+        for name, b in boxes.items():
+            if b is None or b[0][i] < min_pixels:
+                continue
+            cnt, x0, y0, x1, y1 = b
+            rec["cameras"][name] = {
+                "pixels": int(cnt[i]),
+                "box": [int(x0[i]), int(y0[i]), int(x1[i]), int(y1[i])],
+            }
+        if rec["cameras"]:
+            out.append(rec)
+    return out
+
+
+def _median(x: np.ndarray) -> float | None:
+    return float(np.median(x)) if x.size else None
+
+
+def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
+    """Per-capture truth scalars (ratios, heights, leaf angles, BRF and indices per organ,
+    ear count and density, CWSI inputs) in the master frame."""
+    rig = cap.rig
+    m = cap.renders[master]
+    H = cap.scene.camera_height
+    lab = m.labels
+    hit = np.isfinite(m.depth)
+    plant = hit & (lab != sc.SOIL) & (lab < 5)
+    height = H - m.points[..., 2]
+    out: dict = {"master": master}
+    for code, name in sc.ORGAN_NAMES.items():
+        out[f"ratio_{name}"] = float(np.mean(lab == code))
+    out["ratio_plant"] = float(plant.mean())
+    leaves = (lab == sc.LEAF) | (lab == sc.DAMAGED)
+    out["ratio_leaf"] = float(leaves.mean())
+    out["ratio_green"] = float(
+        (
+            (lab == sc.LEAF)
+            | (lab == sc.STEM)
+            | ((lab == sc.EAR) & (cap.scene.crop.get("ear_ripeness", 0) < 0.5))
+        ).mean()
+    )
+    out["ratio_damage"] = float((lab == sc.DAMAGED).mean())
+    out["ratio_sunlit_leaf"] = float((leaves & m.sunlit).sum() / max(leaves.sum(), 1))
+    hp = height[plant]
+    for q in (50, 75, 95):
+        out[f"height_p{q}"] = float(np.percentile(hp, q)) if hp.size else None
+    out["height_mean"] = float(hp.mean()) if hp.size else None
+    out["height_histogram_m"] = (
+        np.histogram(hp, bins=np.arange(0, 1.25, 0.05))[0].tolist() if hp.size else []
+    )
+    out["height_histogram_edges_m"] = [round(x, 2) for x in np.arange(0, 1.25, 0.05)]
+    ang = m.normal_zenith_deg[leaves]
+    out["leaf_angle_mean_visible_deg"] = float(ang.mean()) if ang.size else None
+    out["leaf_angle_histogram_visible"] = np.histogram(ang, bins=ANGLE_BINS)[0].tolist()
+    # area-weighted leaf inclination of the whole scene
+    s = cap.scene
+    lf = s.face_organ == sc.LEAF
+    if np.any(lf):
+        n = s.face_normals()[lf]
+        a = s.face_areas()[lf]
+        z = np.degrees(np.arccos(np.clip(np.abs(n[:, 2]), 0, 1)))
+        out["leaf_angle_mean_scene_deg"] = float(np.average(z, weights=a))
+        out["leaf_angle_histogram_scene"] = (
+            np.histogram(z, bins=ANGLE_BINS, weights=a)[0] / a.sum()
+        ).tolist()
+        out["lai_scene"] = float(
+            a.sum() / ((s.extent[1] - s.extent[0]) * (s.extent[3] - s.extent[2]))
+        )
+    out["leaf_angle_bins_deg"] = ANGLE_BINS.tolist()
+
+    # BRF (effective reflectance) per band and organ, and indices, in each band's own camera
+    organs = {
+        "image": lambda r: np.isfinite(r.depth),
+        "plant": lambda r: (r.labels != sc.SOIL) & (r.labels < 5),
+        "leaves": lambda r: (r.labels == sc.LEAF) | (r.labels == sc.DAMAGED),
+        "sunny_leaves": lambda r: ((r.labels == sc.LEAF) | (r.labels == sc.DAMAGED)) & r.sunlit,
+        "shady_leaves": lambda r: ((r.labels == sc.LEAF) | (r.labels == sc.DAMAGED)) & ~r.sunlit,
+        "ears": lambda r: r.labels == sc.EAR,
+        "soil": lambda r: r.labels == sc.SOIL,
+    }
+    brf: dict[str, dict[str, float | None]] = {}
+    for name in rig.bands():
+        band = int(rig.cameras[name].band_nm)
+        r = cap.renders[name]
+        brf[str(band)] = {o: _median(r.reflectance[..., 0][f(r)]) for o, f in organs.items()}
+    out["brf"] = brf
+    idx = {}
+    for o in organs:
+        try:
+            r800, r680, r720 = brf["800"][o], brf["680"][o], brf["720"][o]
+        except KeyError:
+            break
+        if None in (r800, r680, r720):
+            idx[o] = None
+            continue
+        idx[o] = {
+            "ndvi": (r800 - r680) / (r800 + r680),
+            "ndre": (r800 - r720) / (r800 + r720),
+            "cirededge": r800 / r720 - 1,
+        }
+    out["indices"] = idx
+
+    # ears: visible in the master, density over the footprint at the ears' median depth
+    ears = ears_truth(cap)
+    vis = [e for e in ears if master in e["cameras"] and e["cameras"][master]["pixels"] >= 20]
+    out["ear_count_visible"] = len(vis)
+    cam = PinholeCamera.from_config(master, rig.cameras[master])
+    if len(cap.scene.ear_base):
+        centres = 0.5 * (cap.scene.ear_base + cap.scene.ear_tip)
+        xy = cam.project(centres, distort=False)
+        inside = (
+            (xy[:, 0] >= -0.5)
+            & (xy[:, 1] >= -0.5)
+            & (xy[:, 0] < cam.width - 0.5)
+            & (xy[:, 1] < cam.height - 0.5)
+        )
+        z = float(np.median(cam.to_camera(centres[inside])[:, 2])) if inside.any() else H
+        fx, fy = cam.K[0, 0], cam.K[1, 1]
+        area = (cam.width / fx) * (cam.height / fy) * z**2
+        out["ear_count_in_frame"] = int(inside.sum())
+        out["ear_density_frame_m2"] = float(inside.sum() / area)
+    else:
+        out["ear_count_in_frame"] = 0
+        out["ear_density_frame_m2"] = 0.0
+    out["ear_density_plot_m2"] = float(cap.scene.crop.get("ear_density", 0.0))
+
+    # thermal / CWSI inputs
+    th = cap.thermal
+    out["cwsi_inputs"] = {
+        "air_temperature_c": th.air_temperature_c,
+        "vpd_kpa": th.vpd_kpa,
+        "water_stress": th.water_stress,
+        "sky_temperature_c": th.sky_temperature_c,
+    }
+    if "thermal" in cap.renders:
+        t = cap.renders["thermal"]
+        sl = ((t.labels == sc.LEAF) | (t.labels == sc.DAMAGED)) & t.sunlit
+        out["cwsi_inputs"]["sunlit_leaf_temperature_c"] = _median(t.temperature[sl])
+        out["cwsi_inputs"]["shaded_leaf_temperature_c"] = _median(
+            t.temperature[(t.labels == sc.LEAF) & ~t.sunlit]
+        )
+    out["sun_zenith_deg"] = cap.light.sun_zenith_deg
+    out["sun_azimuth_deg"] = cap.light.sun_azimuth_deg
+    out["cloudiness"] = cap.light.cloudiness
+    out["crop"] = cap.scene.crop
+    return out, ears
+
+
+def _tif(path: Path, array: np.ndarray) -> None:
+    # integer label rasters compress ~20x at almost no cost; float rasters stay raw
+    comp = "zlib" if array.dtype.kind in "ui" else None
+    tifffile.imwrite(path, array, photometric="minisblack", compression=comp)
+
+
+def write_capture_truth(cap: CaptureResult, folder: Path, correspondence: bool = True) -> dict:
+    """Write ``truth/<capture_id>/`` and return the per-capture scalars."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, r in cap.renders.items():
+        d = folder / name
+        d.mkdir(exist_ok=True)
+        _tif(d / "depth.tif", r.depth)
+        _tif(d / "labels.tif", r.labels)
+        _tif(d / "sunlit.tif", r.sunlit.astype(np.uint8))
+        refl = r.reflectance if r.reflectance.shape[-1] > 1 else r.reflectance[..., 0]
+        if cap.rig.cameras[name].kind != "thermal":
+            _tif(d / "reflectance.tif", np.moveaxis(refl, -1, 0) if refl.ndim == 3 else refl)
+        _tif(d / "temperature.tif", r.temperature)
+        _tif(d / "ear_id.tif", r.ear_id)
+        if name == cap.rig.reference:
+            _tif(d / "height.tif", (cap.scene.camera_height - r.points[..., 2]).astype(np.float32))
+    if correspondence and cap.correspondence:
+        cd = folder / "correspondence"
+        cd.mkdir(exist_ok=True)
+        for name, xy in cap.correspondence.items():
+            _tif(cd / f"{name}.tif", np.moveaxis(xy, -1, 0))
+            _tif(cd / f"{name}_visible.tif", cap.corr_visible[name].astype(np.uint8))
+    scalars, ears = capture_scalars(cap, cap.rig.reference)
+    meta = {
+        "times_s": cap.times,
+        "exposures_s": cap.exposures,
+        "band_irradiance_w_m2": {k: [float(x) for x in v] for k, v in cap.e_band.items()},
+        "sun_vector_rig": [float(x) for x in cap.sun_rig],
+        "wind_amplitude_m": cap.scene.wind_amplitude_m,
+        "wind_direction_rig": [float(x) for x in cap.scene.wind_direction],
+    }
+    (folder / "ears.json").write_text(json.dumps(ears))
+    (folder / "summary.json").write_text(json.dumps({**scalars, **meta}, indent=1, default=float))
+    return {**scalars, **meta}
