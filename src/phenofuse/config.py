@@ -465,6 +465,18 @@ class PlantMaskParams(Section):
     )
 
 
+class TraitParams(Section):
+    """``[traits]``: per-organ statistics."""
+
+    indices: list[str] = field(
+        default_factory=lambda: ["ndvi", "ndre", "cirededge"],
+        description="Vegetation indices computed per organ (registry in phenofuse.traits)",
+    )
+    min_organ_pixels: int = field(
+        50, description="Organs with fewer pixels get no per-organ values", unit="px", ge=1
+    )
+
+
 class CampaignConfig(Section):
     """``campaign.toml``: the one configuration file of a campaign run."""
 
@@ -478,6 +490,15 @@ class CampaignConfig(Section):
     plant: PlantMaskParams = field(
         default_factory=PlantMaskParams, description="Plant / background mask"
     )
+    radiometry: RadiometryParams = field(
+        default_factory=lambda: RadiometryParams(),
+        description="Digital numbers to reflectance (BRF)",
+    )
+    organs: OrganParams = field(
+        default_factory=lambda: OrganParams(),
+        description="Organ masks: soil / leaf / ear, sunny leaves, damage",
+    )
+    traits: TraitParams = field(default_factory=TraitParams, description="Per-organ traits")
 
     _source: Path | None = PrivateAttr(None)
 
@@ -556,3 +577,11 @@ def _is_mapping(annotation: Any) -> bool:
     import typing
 
     return typing.get_origin(annotation) is dict
+
+
+# Stage parameter models live beside their stages (they import ``Section`` and ``field`` from
+# here); they are composed into the campaign configuration once everything above exists.
+from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
+from phenofuse.segment.params import OrganParams  # noqa: E402
+
+CampaignConfig.model_rebuild()

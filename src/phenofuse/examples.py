@@ -74,7 +74,11 @@ def synthetic_scene(shape: tuple[int, int], cover: float, rng: np.random.Generat
 
 
 def render_nir(mask: np.ndarray, rng: np.random.Generator, bit_depth: int = 10) -> np.ndarray:
-    """800-nm DN: dark textured soil, bright leaves (uint16)."""
+    """800-nm DN: dark textured soil, bright leaves (uint16).
+
+    With the example rig's response (52000 DN per J m-2), its ILS (7.7 W m-2 in the 800-nm
+    band) and an 8.8 ms exposure, these DN are BRF ~0.09 (soil) and ~0.5 (leaves).
+    """
     full = 2**bit_depth - 1
     soil = 0.10 * full + 0.02 * full * rng.standard_normal(mask.shape)
     leaf = 0.55 * full + 0.06 * full * rng.standard_normal(mask.shape)
@@ -165,7 +169,8 @@ def tiny_campaign(
         comments="",
         fmt="%.4f",
     )
-    start = datetime(2021, 5, 4, 11, 0, tzinfo=timezone(timedelta(hours=2)))
+    # around solar noon (13:40 CEST in May): sun high enough for comparable BRF
+    start = datetime(2021, 5, 4, 13, 20, tzinfo=timezone(timedelta(hours=2)))
     rows = [
         "capture_id,plot_id,time,kind,ms800,rgb_left,rgb_right,exposure_ms800,"
         "exposure_rgb_left,exposure_rgb_right,ils"
@@ -181,7 +186,7 @@ def tiny_campaign(
         t = (start + timedelta(minutes=2 * i)).isoformat()
         rows.append(
             f"{cid},P{i % n_plots + 1:02d},{t},canopy,images/{cid}_ms800.tif,"
-            f"images/{cid}_rgb_left.tif,images/{cid}_rgb_right.tif,0.002,0.001,0.001,"
+            f"images/{cid}_rgb_left.tif,images/{cid}_rgb_right.tif,0.0088,0.001,0.001,"
             "images/ils.csv"
         )
         truth.append(f"{cid},{mask.mean():.6f}")

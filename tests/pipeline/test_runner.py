@@ -51,12 +51,19 @@ def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
     assert summary.n_captures == 10
     con = duckdb.connect(str(out / "results.duckdb"), read_only=True)
     caps = con.execute("SELECT capture_id, status, qc FROM captures ORDER BY 1").df()
-    assert len(caps) == 10 and set(caps.status) == {"ok"}
-    flagged = dict(zip(caps.capture_id, caps.qc, strict=True))
-    assert flagged.pop("C003") == "unreadable:ms800"
-    assert flagged.pop("C005") == "missing:rgb_left"
-    assert flagged.pop("C007") == "black:ms800"
-    assert set(flagged.values()) == {""}, flagged
+    assert len(caps) == 10
+    status = dict(zip(caps.capture_id, caps.status, strict=True))
+    # no master image: BRF and per-organ traits cannot be made, the rest is: "partial"
+    assert status.pop("C003") == status.pop("C007") == "partial"
+    assert set(status.values()) == {"ok"}, status
+    input_flags = {
+        cid: {r for r in reasons.split(";") if r.startswith(("unreadable", "missing", "black"))}
+        for cid, reasons in zip(caps.capture_id, caps.qc, strict=True)
+    }
+    assert input_flags.pop("C003") == {"unreadable:ms800"}
+    assert input_flags.pop("C005") == {"missing:rgb_left"}
+    assert input_flags.pop("C007") == {"black:ms800"}
+    assert all(not f for f in input_flags.values()), input_flags
     qc = con.execute("SELECT * FROM qc WHERE capture_id = 'C003'").df()
     assert "C003_ms800.tif" in qc.message.iloc[0]  # the message names the file
     traits = _traits(out)
@@ -93,30 +100,33 @@ def test_a_capture_with_no_usable_sensor_fails_alone(campaign10):
     (root / "images" / "C002_ms800.tif").write_bytes(b"garbage")
     (root / "images" / "C002_rgb_left.tif").write_bytes(b"garbage")
     summary = run_campaign(campaign10, workers=1, progress=False)
-    assert summary.status_counts == {"ok": 9, "failed": 1}
+    assert summary.status_counts == {"ok": 9, "failed": 1}  # nothing usable in C002 at all
     assert "C002" not in set(_traits(summary.output_dir).capture_id)
 
 
 def test_rerun_uses_the_cache_and_force_recomputes(campaign10):
+    n_steps = 4  # plant, brf, organs, traits per capture
     first = run_campaign(campaign10, workers=1, progress=False)
-    assert first.step_counts == {"computed": 10}
+    assert first.step_counts == {"computed": 10 * n_steps}
     again = run_campaign(campaign10, workers=1, progress=False)
-    assert again.step_counts == {"cached": 10}
+    assert again.step_counts == {"cached": 10 * n_steps}
     pd.testing.assert_frame_equal(_traits(first.output_dir), _traits(again.output_dir))
     forced = run_campaign(campaign10, workers=1, progress=False, force=True, only=["plant"])
-    assert forced.step_counts == {"computed": 10}
+    # plant recomputed; the organs step uses its product: its key is unchanged (same inputs)
+    assert forced.step_counts == {"computed": 10, "cached": 30}
     # a changed parameter invalidates the cache
     text = campaign10.read_text() + "\n[plant]\nexr_threshold = 0.02\n"
     campaign10.write_text(text)
     changed = run_campaign(campaign10, workers=1, progress=False)
-    assert changed.step_counts == {"computed": 10}
+    # exr_threshold feeds the plant step, hence organs (uses plant) and traits (needs organs)
+    assert changed.step_counts == {"computed": 30, "cached": 10}
     # a changed input invalidates only its capture
     write_tiff(
         campaign10.parent / "images" / "C004_ms800.tif",
         np.full((128, 160), 300, np.uint16) + np.eye(128, 160, dtype=np.uint16) * 500,
     )
     one = run_campaign(campaign10, workers=1, progress=False)
-    assert one.step_counts == {"computed": 1, "cached": 9}
+    assert one.step_counts == {"computed": n_steps, "cached": 9 * n_steps}
     with pytest.raises(KeyError, match="unknown step 'plnt'"):
         run_campaign(campaign10, workers=1, progress=False, only=["plnt"])
 
@@ -149,14 +159,14 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
         time.sleep(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    markers = {
-        p.parent.parent.name
-        for p in (campaign.parent / "results" / "captures").glob("*/.steps/plant.json")
-    }
+    folder = campaign.parent / "results" / "captures"
+    finished_steps = {(p.parent.parent.name, p.stem) for p in folder.glob("*/.steps/*.json")}
+    markers = {p.parent.parent.name for p in folder.glob("*/.steps/traits.json")}
     assert 5 <= len(markers) < 40, f"kill came too late or too early ({len(markers)} done)"
     resumed = run_campaign(campaign, workers=1, progress=False)
+    recomputed_steps = {(r.capture_id, s) for r in resumed.results for s in r.computed}
+    assert not (recomputed_steps & finished_steps), "a finished step was recomputed"
     recomputed = {r.capture_id for r in resumed.results if r.computed}
-    assert not (recomputed & markers), "a finished capture was recomputed"
     assert recomputed == {f"C{i:03d}" for i in range(1, 41)} - markers
     clean = run_campaign(reference / "campaign.toml", workers=1, progress=False)
     pd.testing.assert_frame_equal(_traits(resumed.output_dir), _traits(clean.output_dir))
@@ -183,5 +193,5 @@ def test_local_pool_and_dask_give_the_same_table(tmp_path):
         dask = run_campaign(
             tmp_path / "b" / "campaign.toml", scheduler=cluster.scheduler_address, progress=False
         )
-    assert dask.step_counts == {"computed": 8}
+    assert dask.step_counts == {"computed": 8 * 4}
     pd.testing.assert_frame_equal(_traits(local.output_dir), _traits(dask.output_dir))

@@ -86,6 +86,12 @@ class StepContext:
     upstream: dict[str, Any] = field(default_factory=dict)
     upstream_meta: dict[str, dict] = field(default_factory=dict)
     warnings: list[tuple[str, str]] = field(default_factory=list)
+    context: dict[str, Any] = field(default_factory=dict)
+    timezone: str = "UTC"
+
+    def has_product(self, name: str) -> bool:
+        """True when an earlier step wrote that raster for this capture."""
+        return name in self.upstream
 
     def image(self, sensor: str) -> np.ndarray:
         """A sensor image, checked: black/constant images raise :class:`InputError`;
@@ -135,7 +141,11 @@ class Step:
     outputs : tuple of str
         Raster products written as ``<name>.tif``.
     kinds : tuple of str
-        Capture kinds the step applies to.
+        Capture kinds the step applies to. Panel captures run before canopy captures.
+    context : tuple of str
+        Campaign-level inputs the step reads (``ctx.context[name]``), made by the runner from
+        the panel captures: ``panel_config``, ``panels``, ``panel_corrections``. They enter the
+        cache key.
     version : str
         Bump when the algorithm changes: part of the cache key.
     description : str
@@ -150,6 +160,7 @@ class Step:
     section: str | None = None
     outputs: tuple[str, ...] = ()
     kinds: tuple[str, ...] = ("canopy",)
+    context: tuple[str, ...] = ()
     version: str = "1"
     description: str = ""
 

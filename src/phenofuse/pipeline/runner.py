@@ -16,7 +16,7 @@ import time
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rich.console import Console
@@ -33,7 +33,7 @@ import phenofuse
 from phenofuse.capture import Campaign, Capture, load_campaign
 from phenofuse.config import CampaignConfig
 from phenofuse.pipeline.framework import Step
-from phenofuse.pipeline.steps import STEPS, step_by_name
+from phenofuse.pipeline.steps import STEPS, campaign_context, load_panel, step_by_name
 from phenofuse.pipeline.store import Store
 from phenofuse.pipeline.worker import CaptureResult, Job, process_capture
 from phenofuse.validate import ValidationReport, validate_campaign
@@ -221,7 +221,19 @@ def run_campaign(
         else:
             manifest_qc.setdefault(issue.capture_id, []).append((issue.reason, issue.message))
     params = {s.section: cfg.section(s.section) for s in steps if s.section}
-    job = Job(out, campaign.rig, tuple(steps), params, cfg.qc, only_set, force, manifest_qc)
+    panel_cfg = load_panel(cfg)
+    job = Job(
+        out,
+        campaign.rig,
+        tuple(steps),
+        params,
+        cfg.qc,
+        only_set,
+        force,
+        manifest_qc,
+        {"panel_config": panel_cfg},
+        cfg.site.timezone,
+    )
     captures = campaign.captures
 
     store = Store(out / "results.duckdb")
@@ -271,56 +283,70 @@ def run_campaign(
             disable=not show,
             transient=False,
         )
-        mapper = (
-            _map_dask(job, captures, scheduler)
-            if scheduler
-            else _map_local(job, captures, n_workers)
-        )
+
+        def mapper(job_: Job, batch: list[Capture]):
+            if scheduler:
+                return _map_dask(job_, batch, scheduler)
+            return _map_local(job_, batch, n_workers)
+
+        # Panel captures first: the canopy captures of their date read what they measured.
+        panels = [c for c in captures if c.kind == "panel"]
+        canopy = [c for c in captures if c.kind != "panel"]
         with bar:
             task = bar.add_task(cfg.campaign.name, total=len(captures))
             pending: list[CaptureResult] = []
             last_flush = time.monotonic()
-            for res in mapper:
-                pending.append(res)
-                results.append(res)
-                status_counts[res.status] += 1
-                for s in res.steps:
-                    if s.status in ("ok", "failed"):
-                        step_counts["cached" if s.cached else "computed"] += 1
-                    level = "warning" if s.status == "failed" else "info"
-                    if s.status != "not_applicable":
-                        runlog.event(
-                            "step",
-                            level=level,
-                            capture_id=res.capture_id,
-                            step=s.step,
-                            status=s.status,
-                            cached=s.cached,
-                            duration_s=round(s.duration_s, 4),
-                            reason=s.reason,
-                            message=s.message,
-                        )
-                for q in res.qc:
-                    if q["severity"] == "error":
-                        console.print(
-                            f"[red]{res.capture_id}[/] {q['step']}: {q['message']}", highlight=False
-                        )
-                runlog.event(
-                    "capture_done",
-                    capture_id=res.capture_id,
-                    status=res.status,
-                    computed=res.computed,
-                    duration_s=round(res.duration_s, 4),
-                )
-                if on_result is not None:
-                    on_result(res)
-                bar.advance(task)
-                # DuckDB commits are batched (a commit costs milliseconds); the cache markers
-                # already hold every finished result, so a kill loses nothing.
-                if len(pending) >= FLUSH_EVERY or time.monotonic() - last_flush > FLUSH_S:
-                    store.record(pending, run_id)
-                    pending, last_flush = [], time.monotonic()
-            store.record(pending, run_id)
+            for phase in ("panel", "canopy"):
+                batch = panels if phase == "panel" else canopy
+                if phase == "canopy":
+                    job = replace(
+                        job, context=campaign_context(panel_cfg, results, campaign, params)
+                    )
+                if not batch:
+                    continue
+                for res in mapper(job, batch):
+                    pending.append(res)
+                    results.append(res)
+                    status_counts[res.status] += 1
+                    for s in res.steps:
+                        if s.status in ("ok", "failed"):
+                            step_counts["cached" if s.cached else "computed"] += 1
+                        level = "warning" if s.status == "failed" else "info"
+                        if s.status != "not_applicable":
+                            runlog.event(
+                                "step",
+                                level=level,
+                                capture_id=res.capture_id,
+                                step=s.step,
+                                status=s.status,
+                                cached=s.cached,
+                                duration_s=round(s.duration_s, 4),
+                                reason=s.reason,
+                                message=s.message,
+                            )
+                    for q in res.qc:
+                        if q["severity"] == "error":
+                            console.print(
+                                f"[red]{res.capture_id}[/] {q['step']}: {q['message']}",
+                                highlight=False,
+                            )
+                    runlog.event(
+                        "capture_done",
+                        capture_id=res.capture_id,
+                        status=res.status,
+                        computed=res.computed,
+                        duration_s=round(res.duration_s, 4),
+                    )
+                    if on_result is not None:
+                        on_result(res)
+                    bar.advance(task)
+                    # DuckDB commits are batched (a commit costs milliseconds); the cache markers
+                    # already hold every finished result, so a kill loses nothing.
+                    if len(pending) >= FLUSH_EVERY or time.monotonic() - last_flush > FLUSH_S:
+                        store.record(pending, run_id)
+                        pending, last_flush = [], time.monotonic()
+                store.record(pending, run_id)  # panel results are durable before canopy runs
+                pending = []
         store.export(out, cfg.site.timezone)
         store.finish_run(run_id, "finished", {**status_counts, **step_counts})
         runlog.event(

@@ -9,12 +9,38 @@ append a :class:`~phenofuse.pipeline.framework.Step` to :data:`STEPS` (see
 
 from __future__ import annotations
 
+from datetime import datetime
+from typing import Any
+from zoneinfo import ZoneInfo
+
 import numpy as np
 
-from phenofuse.config import PlantMaskParams
+from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
 from phenofuse.io.images import InputError
-from phenofuse.pipeline.framework import Step, StepContext, StepOutput, TraitValue, resolve_role
+from phenofuse.pipeline.framework import (
+    Step,
+    StepContext,
+    StepOutput,
+    StepSkipped,
+    TraitValue,
+    resolve_role,
+)
+from phenofuse.radiometry import (
+    BandSpec,
+    PanelCorrection,
+    PanelObservation,
+    RadiometryParams,
+    RadiometryUnavailable,
+    ils_band_irradiance,
+    observe_panel,
+    panel_correction,
+    panel_measured_brf,
+    reflectance,
+    sky_conditions,
+)
+from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.segment.plant import exr_plant_mask, nir_plant_mask
+from phenofuse.traits import INDICES, compute_index, organ_median
 
 
 def plant_step(ctx: StepContext) -> StepOutput:
@@ -66,19 +92,359 @@ def plant_step(ctx: StepContext) -> StepOutput:
                 )
             )
             method = method.replace("nir_first_histogram_minimum", "nir_otsu_fallback")
+        out.meta["method"] = method
         out.meta["plant_threshold_dn"] = thr.value
         out.meta["plant_threshold_method"] = thr.method
         reference = master
     else:
         mask, method, reference = green_mask, rgb_method, rgb
     h, w = mask.shape
-    out.rasters["labels"] = mask.astype(np.uint8)
+    out.rasters["plant"] = mask.astype(np.uint8)
     out.frame = {"reference": reference, "crop": [0, 0, int(w), int(h)]}
     out.traits.append(TraitValue("image", "plant_ratio", float(mask.mean()), "fraction", method))
     if green_mask is not None:
         out.traits.append(
             TraitValue("image", "green_ratio", float(green_mask.mean()), "fraction", rgb_method)
         )
+    return out
+
+
+# ----------------------------------------------------------------------------- helpers
+def _band_specs(ctx: StepContext) -> tuple[list[BandSpec], list[tuple[str, str]]]:
+    """Band descriptions of the capture's mono cameras that have a response curve."""
+    bands, qc = [], []
+    for name in ctx.rig.bands():
+        if not ctx.capture.has(name):
+            continue
+        try:
+            bands.append(BandSpec.from_camera(name, ctx.rig.cameras[name]))
+        except RadiometryUnavailable as exc:
+            qc.append((exc.reason, str(exc)))
+    return bands, qc
+
+
+def _crop(image: np.ndarray, crop: list[int] | None) -> np.ndarray:
+    if crop is None:
+        return image
+    x0, y0, x1, y1 = crop
+    return image[y0:y1, x0:x1]
+
+
+def _frame_crop(ctx: StepContext) -> list[int] | None:
+    """The crop of the registered master frame, when the register step ran."""
+    meta = ctx.upstream_meta.get("register")
+    return None if meta is None else meta.get("crop")
+
+
+def _brf_stack(ctx: StepContext) -> np.ndarray:
+    """The brf step's pages as an H x W x C stack (from memory or from brf.tif)."""
+    n = len(ctx.upstream_meta["brf"]["band_nm"])
+    pages = ctx.product("brf")
+    if isinstance(pages, list):
+        return np.stack(pages, axis=-1)
+    arr = np.asarray(pages)
+    if arr.ndim == 2:
+        return arr[..., None]
+    return np.moveaxis(arr, 0, -1) if arr.shape[0] == n and arr.shape[-1] != n else arr
+
+
+def load_panel(cfg) -> PanelConfig | None:
+    """The campaign's panel description (``paths.panel``), or None."""
+    path = cfg.resolve(cfg.paths.panel)
+    return PanelConfig.load(path) if path is not None and path.is_file() else None
+
+
+def campaign_context(panel_cfg, panel_results, campaign, params) -> dict[str, Any]:
+    """Campaign-level inputs of the canopy captures, from the panel captures' results.
+
+    ``panels``: one observation per panel capture (reference-target DN, exposure, band
+    reflectance, measured BRF); ``panel_corrections``: per local date, the correction factors
+    of SPEC §5 (start = first, end = last panel capture of the date).
+    """
+    obs = []
+    for res in panel_results:
+        meta = res.meta.get("panel")
+        if meta:
+            obs.append(meta)
+    obs.sort(key=lambda o: o["time"])
+    rp: RadiometryParams = params.get("radiometry") or RadiometryParams()
+    by_date: dict[str, list[dict]] = {}
+    for o in obs:
+        by_date.setdefault(o["date"], []).append(o)
+    corrections = {}
+    for date, items in by_date.items():
+        start, end = items[0], items[-1]
+        corr = panel_correction(
+            start["measured_brf"] or None,
+            end["measured_brf"] if len(items) > 1 else None,
+            start["reflectance"],
+            rp.panel_tolerance,
+        )
+        corrections[date] = corr.as_dict()
+    return {"panel_config": panel_cfg, "panels": obs, "panel_corrections": corrections}
+
+
+def _observation(o: dict) -> PanelObservation:
+    return PanelObservation(
+        o["capture_id"],
+        datetime.fromisoformat(o["time"]),
+        o["target_dn"],
+        o["exposure_s"],
+        o["reflectance"],
+    )
+
+
+# ------------------------------------------------------------------------------- steps
+def panel_step(ctx: StepContext) -> StepOutput:
+    """Reference-target DN of a panel capture (SPEC §5), and the BRF it measures with its
+    own ILS record: the inputs of the per-date correction and of the ILS-less captures."""
+    panel = ctx.context.get("panel_config")
+    if panel is None:
+        raise StepSkipped("no_panel_toml", "the campaign has no paths.panel: panel unused")
+    bands, qc = _band_specs(ctx)
+    images = {b.name: ctx.image(b.name) for b in bands}
+    cap = ctx.capture
+    obs = observe_panel(images, cap.exposures, bands, panel, cap.capture_id, cap.time)
+    if not obs.target_dn:
+        raise InputError(
+            "panel_not_found",
+            f"capture {cap.capture_id}: the panel's ArUco "
+            f"marker {panel.marker_id} was found in no band",
+        )
+    out = StepOutput(qc=qc)
+    missing = [b.name for b in bands if b.name not in obs.target_dn]
+    if missing:
+        out.qc.append(
+            (
+                "panel_not_found:" + ",".join(missing),
+                "panel or its reference target not usable in " + ", ".join(missing),
+            )
+        )
+    measured: dict[str, float] = {}
+    try:
+        irr = ils_band_irradiance(cap.ils(), bands)
+        measured = panel_measured_brf(obs, bands, irr)
+    except (InputError, RadiometryUnavailable) as exc:
+        out.qc.append((getattr(exc, "reason", "no_ils"), str(exc)))
+    for b in bands:
+        if b.name in measured:
+            out.traits.append(
+                TraitValue(
+                    "image",
+                    f"brf_{b.band_nm:g}",
+                    measured[b.name],
+                    "1",
+                    f"panel_reference_target({panel.reference_target},ils_irradiance)",
+                )
+            )
+    out.meta = {
+        "capture_id": cap.capture_id,
+        "time": cap.time.isoformat(),
+        "date": cap.time.astimezone(ZoneInfo(ctx.timezone)).date().isoformat(),
+        "target_dn": obs.target_dn,
+        "exposure_s": obs.exposure_s,
+        "reflectance": obs.reflectance,
+        "measured_brf": measured,
+    }
+    return out
+
+
+def brf_step(ctx: StepContext) -> StepOutput:
+    """BRF maps of every band in the master frame (SPEC §5): inverse response, ILS band
+    irradiance (or the nearest panel capture), per-date panel correction; sun and sky."""
+    p: RadiometryParams = ctx.params  # type: ignore[assignment]
+    cap, rig = ctx.capture, ctx.rig
+    bands, qc = _band_specs(ctx)
+    out = StepOutput(qc=qc)
+    crop = _frame_crop(ctx)
+    dn: dict[str, np.ndarray] = {}
+    for b in bands:
+        if b.name == rig.master:
+            dn[b.name] = _crop(ctx.image(b.name), crop)
+        elif ctx.has_product(f"aligned_{b.name}"):
+            dn[b.name] = ctx.product(f"aligned_{b.name}")
+        else:
+            out.qc.append(
+                (
+                    f"not_registered:{b.name}",
+                    f"{b.name} is not registered to the master: left out of the BRF",
+                )
+            )
+    if rig.master not in dn:
+        raise InputError(
+            f"no_response_curve:{rig.master}", f"{rig.master} has no response curve: no BRF"
+        )
+    ils = None
+    try:
+        ils = cap.ils()
+    except InputError as exc:
+        out.qc.append((exc.reason, exc.message))
+    panels = [_observation(o) for o in ctx.context.get("panels", [])]
+    date = cap.time.astimezone(ZoneInfo(ctx.timezone)).date().isoformat()
+    corr_d = ctx.context.get("panel_corrections", {}).get(date) if p.panel_correction else None
+    corr = PanelCorrection(**corr_d) if corr_d else None
+    used = [b for b in bands if b.name in dn]
+    exposures = {b.name: cap.exposure(b.name) for b in used}
+    try:
+        res = reflectance(dn, exposures, used, cap.time, ils, panels, corr, p, ctx.timezone)
+    except RadiometryUnavailable as exc:
+        raise InputError(exc.reason, str(exc)) from exc
+    out.qc.extend((q, q) for q in res.qc)
+    out.rasters["brf"] = [res.brf[..., i] for i in range(res.brf.shape[2])]
+    h, w = res.brf.shape[:2]
+    x0, y0 = (crop[0], crop[1]) if crop else (0, 0)
+    out.frame = {
+        "reference": rig.master,
+        "crop": [x0, y0, x0 + w, y0 + h],
+        "bands": list(res.bands),
+        "band_nm": list(res.band_nm),
+    }
+    sky = sky_conditions(
+        cap.time,
+        cap.site.latitude,
+        cap.site.longitude,
+        cap.site.elevation_m,
+        ils,
+        tuple(rig.ils.range_nm),
+        p,
+    )
+    if sky.qc:
+        out.qc.append(
+            (
+                sky.qc,
+                f"sun elevation {sky.sun_elevation_deg:.1f}° under direct sun: "
+                "BRF not comparable with other captures",
+            )
+        )
+    out.traits.append(
+        TraitValue("image", "sun_zenith", sky.sun_zenith_deg, "deg", "pvlib_spa_apparent_zenith")
+    )
+    if np.isfinite(sky.cloudiness_index):
+        out.traits.append(
+            TraitValue(
+                "image",
+                "cloudiness_index",
+                sky.cloudiness_index,
+                "1",
+                f"ct_eq16(E0={p.solar_constant_w_m2:g}W/m2,range={rig.ils.range_nm[0]:g}-"
+                f"{rig.ils.range_nm[1]:g}nm)",
+            )
+        )
+    method = f"brf_inverse_response(irradiance={res.source},panel_correction={corr is not None})"
+    for i, nm in enumerate(res.band_nm):
+        page = res.brf[..., i]
+        out.traits.append(
+            TraitValue("image", f"brf_{nm:g}", float(np.nanmedian(page)), "1", method)
+        )
+    out.meta = {
+        "bands": list(res.bands),
+        "band_nm": list(res.band_nm),
+        "e_band_w_m2": res.e_band_w_m2,
+        "irradiance_source": res.source,
+        "panel_correction": corr_d,
+        "cloudiness_index": sky.cloudiness_index,
+        "sun_zenith_deg": sky.sun_zenith_deg,
+        "strong_sun": sky.strong_sun,
+    }
+    return out
+
+
+def organs_step(ctx: StepContext) -> StepOutput:
+    """Organ labels (0 soil, 1 leaf, 2 ear), sunlit and damaged leaves (SPEC §5).
+
+    With BRF: the 800-nm threshold (plus the blue / ExR tests under strong sun), Otsu
+    sunny/shady split and NDVI damage. Without: the plant mask of the ``plant`` step.
+    """
+    p: OrganParams = ctx.params  # type: ignore[assignment]
+    out = StepOutput()
+    ears = ctx.product("ears_mask").astype(bool) if ctx.has_product("ears_mask") else None
+    if ctx.has_product("brf"):
+        meta = ctx.upstream_meta["brf"]
+        stack = _brf_stack(ctx)
+        rgb = (
+            ctx.product("aligned_" + ctx.rig.rgb_camera())
+            if ctx.rig.rgb_camera() and ctx.has_product("aligned_" + ctx.rig.rgb_camera())
+            else None
+        )
+        ct = meta.get("cloudiness_index")
+        masks = organ_masks(stack, meta["band_nm"], p, ct if ct is not None else None, rgb, ears)
+        out.qc.extend((q, q) for q in masks.qc)
+        labels, sunlit, damage = masks.labels, masks.sunlit, masks.damage
+        method = (
+            f"brf800_first_histogram_minimum(threshold={masks.nir_threshold.value:.3f},"
+            f"strong_sun_rule={masks.strong_sun_rule})"
+        )
+        out.rasters.update(sunlit=sunlit.astype(np.uint8), damage=damage.astype(np.uint8))
+        out.traits.append(
+            TraitValue(
+                "image",
+                "damage_ratio",
+                float(damage.mean()),
+                "fraction",
+                f"ndvi_lt({p.damage_ndvi_threshold:g})"
+                if hasattr(p, "damage_ndvi_threshold")
+                else "ndvi_threshold",
+            )
+        )
+    elif ctx.has_product("plant"):
+        plant = ctx.product("plant").astype(bool)
+        labels = plant.astype(np.uint8)
+        if ears is not None and ears.shape == plant.shape:
+            labels[ears] = 2
+        method = ctx.upstream_meta.get("plant", {}).get("method", "plant_step_mask")
+    else:
+        raise StepSkipped("no_plant_mask", "no BRF and no plant mask")
+    out.rasters["labels"] = labels.astype(np.uint8)
+    out.traits.append(
+        TraitValue("image", "leaf_ratio", float((labels == 1).mean()), "fraction", method)
+    )
+    if ears is not None:
+        out.traits.append(
+            TraitValue("image", "ear_ratio", float((labels == 2).mean()), "fraction", method)
+        )
+    return out
+
+
+def traits_step(ctx: StepContext) -> StepOutput:
+    """Per-organ BRF medians and vegetation indices (SPEC §6)."""
+    p: TraitParams = ctx.params  # type: ignore[assignment]
+    out = StepOutput()
+    labels = ctx.product("labels")
+    meta = ctx.upstream_meta["brf"]
+    stack = _brf_stack(ctx)
+    masks = {
+        "image": np.ones(labels.shape, bool),
+        "plant": labels > 0,
+        "leaves": labels == 1,
+        "ears": labels == 2,
+    }
+    if ctx.has_product("sunlit"):
+        sunlit = ctx.product("sunlit").astype(bool)
+        masks["sunny_leaves"] = sunlit & (labels == 1)
+        masks["shady_leaves"] = ~sunlit & (labels == 1)
+    band_nm = list(meta["band_nm"])
+    for organ, m in masks.items():
+        if organ != "image" and np.count_nonzero(m) < p.min_organ_pixels:
+            continue
+        if organ != "image":  # image-level BRF comes from the brf step
+            for i, nm in enumerate(band_nm):
+                out.traits.append(
+                    TraitValue(
+                        organ,
+                        f"brf_{nm:g}",
+                        organ_median(stack[..., i], m),
+                        "1",
+                        "median_brf_over_organ_mask",
+                    )
+                )
+        for name in p.indices:
+            idx = INDICES[name]
+            values = compute_index(idx, stack, band_nm)
+            if values is None:
+                continue
+            out.traits.append(
+                TraitValue(organ, name, organ_median(values, m), "1", f"median({idx.formula})")
+            )
     return out
 
 
@@ -89,10 +455,51 @@ STEPS: tuple[Step, ...] = (
         func=plant_step,
         sensors=(("master",), ("rgb",)),
         section="plant",
-        outputs=("labels",),
+        outputs=("plant",),
         version="1",
         description="plant/background mask (800-nm histogram minimum, or RGB Excess Red) and "
         "plant_ratio, green_ratio",
+    ),
+    Step(
+        name="panel",
+        func=panel_step,
+        sensors=(("master",),),
+        kinds=("panel",),
+        context=("panel_config",),
+        version="1",
+        description="reference-target DN and BRF of panel captures (per-date correction)",
+    ),
+    Step(
+        name="brf",
+        func=brf_step,
+        sensors=(("master",),),
+        uses=("register",),
+        section="radiometry",
+        outputs=("brf",),
+        context=("panels", "panel_corrections"),
+        version="1",
+        description="BRF per band (inverse response, ILS or panel irradiance, date correction),"
+        " sun_zenith, cloudiness_index, brf_<nm>",
+    ),
+    Step(
+        name="organs",
+        func=organs_step,
+        sensors=(("master",), ("rgb",)),
+        uses=("brf", "plant", "ears", "register"),
+        section="organs",
+        outputs=("labels", "sunlit", "damage"),
+        version="1",
+        description="labels (soil/leaf/ear), sunlit and damaged leaves; leaf_ratio, ear_ratio, "
+        "damage_ratio",
+    ),
+    Step(
+        name="traits",
+        func=traits_step,
+        sensors=(("master",),),
+        needs=("brf", "organs"),
+        section="traits",
+        version="1",
+        description="BRF and vegetation indices per organ (ndvi, ndre, cirededge)",
     ),
 )
 

@@ -41,6 +41,8 @@ class Job:
     only: frozenset[str] | None = None
     force: bool = False
     manifest_qc: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
+    context: dict[str, Any] = field(default_factory=dict)
+    timezone: str = "UTC"
 
 
 @dataclass
@@ -69,6 +71,7 @@ class CaptureResult:
     traits: list[dict[str, Any]]
     qc: list[dict[str, str]]
     duration_s: float
+    meta: dict[str, dict] = field(default_factory=dict)
 
     @property
     def status(self) -> str:
@@ -113,6 +116,7 @@ def step_key(
     rig: RigConfig,
     qc_params: QcParams,
     upstream_keys: dict[str, str],
+    context: dict[str, Any] | None = None,
 ) -> str:
     """Cache key: hash of the step's inputs, parameters and code version."""
     payload = {
@@ -127,9 +131,20 @@ def step_key(
         "time": capture.time.isoformat(),
         "ils": file_digest(capture.ils_path) if capture.ils_path else None,
         "upstream": upstream_keys,
+        "context": {k: _jsonable((context or {}).get(k)) for k in step.context},
     }
     blob = json.dumps(payload, sort_keys=True, default=str).encode()
     return hashlib.blake2b(blob, digest_size=16).hexdigest()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
 
 
 def capture_dir(output_dir: Path, capture_id: str) -> Path:
@@ -193,7 +208,7 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
             continue
         params = job.params.get(step.section) if step.section else None
         ups = {n: done[n] for n in step.needs + step.uses if n in done}
-        key = step_key(step, capture, sensors, params, job.rig, job.qc_params, ups)
+        key = step_key(step, capture, sensors, params, job.rig, job.qc_params, ups, job.context)
         marker_path = markers / f"{step.name}.json"
         marker = _read_marker(marker_path)
         selected = job.only is None or step.name in job.only
@@ -283,6 +298,7 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
         traits,
         [dict(q, capture_id=capture.capture_id) for q in qc_rows],
         time.perf_counter() - t0,
+        {name: m["meta"] for name, m in step_meta.items() if m["status"] == "ok"},
     )
 
 
@@ -298,7 +314,16 @@ def _run_step(
 ) -> dict:
     """Run one step and write its rasters; return the marker content."""
     t0 = time.perf_counter()
-    ctx = StepContext(capture, job.rig, params, job.qc_params, dict(upstream), dict(upstream_meta))
+    ctx = StepContext(
+        capture,
+        job.rig,
+        params,
+        job.qc_params,
+        dict(upstream),
+        dict(upstream_meta),
+        context=job.context,
+        timezone=job.timezone,
+    )
     marker: dict[str, Any] = {
         "key": key,
         "step": step.name,
