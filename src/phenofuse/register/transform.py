@@ -1,0 +1,192 @@
+"""Transforms, typed failures and resampling shared by every registration method.
+
+Conventions
+-----------
+* A homography ``H`` maps **slave** pixels onto **master** pixels (as the DDTM does).
+* A dense mapping ``(map_x, map_y)`` gives, for every master pixel, the slave pixel it reads
+  from (what :func:`cv2.remap` needs); shape of the master image, float32.
+* Aligned images are float32 in the master frame, NaN where the slave has no value (outside
+  its view, occluded); resampling is bilinear everywhere (thesis Table 13).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+
+class RegistrationError(RuntimeError):
+    """A registration method failed or produced no usable transform."""
+
+
+class MethodUnavailableError(RegistrationError):
+    """The method does not exist in this build (e.g. SURF in a non-free-less OpenCV)."""
+
+
+class SlaveImageError(ValueError):
+    """The slave image itself is unusable; it is flagged, never warped."""
+
+    reason = "bad_image"
+
+
+class BlackImageError(SlaveImageError):
+    """Black or flat slave image (lens cap, failed exposure, dead sensor)."""
+
+    reason = "black_image"
+
+
+class BlurredImageError(SlaveImageError):
+    """Slave image much less sharp than the master (defocus, motion, condensation)."""
+
+    reason = "blurred_image"
+
+
+def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map points (N x 2, px) through a 3 x 3 homography; NaN where w <= 0."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    p = np.column_stack([pts, np.ones(len(pts))]) @ np.asarray(H, dtype=float).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = p[:, :2] / p[:, 2:3]
+    out[p[:, 2] <= 1e-12] = np.nan
+    return out
+
+
+def homography_maps(
+    H_slave_to_master: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dense master -> slave mapping of a homography, float32 maps of ``shape`` (H, W)."""
+    Hi = np.linalg.inv(np.asarray(H_slave_to_master, dtype=float))
+    h, w = shape
+    xs = np.arange(w, dtype=np.float64)
+    ys = np.arange(h, dtype=np.float64)[:, None]
+    den = Hi[2, 0] * xs + Hi[2, 1] * ys + Hi[2, 2]
+    mx = ((Hi[0, 0] * xs + Hi[0, 1] * ys + Hi[0, 2]) / den).astype(np.float32)
+    my = ((Hi[1, 0] * xs + Hi[1, 1] * ys + Hi[1, 2]) / den).astype(np.float32)
+    return mx, my
+
+
+@dataclass
+class Transform:
+    """A slave -> master registration transform.
+
+    Attributes
+    ----------
+    kind : str
+        ``"homography"`` (global) or ``"field"`` (dense per-pixel mapping).
+    master_shape : tuple[int, int]
+        (H, W) of the master image, px.
+    H : numpy.ndarray or None
+        Global homography slave px -> master px (for a field: its global part, e.g. DDTM).
+    map_x, map_y : numpy.ndarray or None
+        For a field, master -> slave pixel coordinates (float32, ``master_shape``).
+    """
+
+    kind: str
+    master_shape: tuple[int, int]
+    H: np.ndarray | None = None
+    map_x: np.ndarray | None = field(default=None, repr=False)
+    map_y: np.ndarray | None = field(default=None, repr=False)
+
+    @classmethod
+    def homography(cls, H: np.ndarray, master_shape: tuple[int, int]) -> Transform:
+        """A global homography transform (normalised to ``H[2, 2] = 1``)."""
+        H = np.asarray(H, dtype=float)
+        return cls("homography", tuple(master_shape), H / H[2, 2])
+
+    @classmethod
+    def from_maps(
+        cls, map_x: np.ndarray, map_y: np.ndarray, H: np.ndarray | None = None
+    ) -> Transform:
+        """A dense per-pixel transform from master -> slave maps."""
+        return cls(
+            "field",
+            tuple(map_x.shape),
+            None if H is None else np.asarray(H, float),
+            map_x.astype(np.float32, copy=False),
+            map_y.astype(np.float32, copy=False),
+        )
+
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """Master -> slave maps (float32, ``master_shape``); computed for a homography."""
+        if self.map_x is None:
+            return homography_maps(self.H, self.master_shape)
+        return self.map_x, self.map_y
+
+    def map_points(self, points_master: np.ndarray) -> np.ndarray:
+        """Slave pixel positions (N x 2) of master pixel positions (N x 2); bilinear in a field."""
+        pts = np.asarray(points_master, dtype=float).reshape(-1, 2)
+        if self.kind == "homography":
+            return apply_homography(np.linalg.inv(self.H), pts)
+        coords = [pts[:, 1], pts[:, 0]]
+        sx = map_coordinates(self.map_x, coords, order=1, mode="constant", cval=np.nan)
+        sy = map_coordinates(self.map_y, coords, order=1, mode="constant", cval=np.nan)
+        return np.column_stack([sx, sy])
+
+    def warp(self, slave: np.ndarray) -> np.ndarray:
+        """Resample a slave image into the master frame (bilinear), NaN outside its view."""
+        return warp_image(slave, self)
+
+
+def to_float(image: np.ndarray) -> np.ndarray:
+    """float32 copy-free view of an image (H x W or H x W x C)."""
+    return np.asarray(image, dtype=np.float32)
+
+
+def grey(image: np.ndarray) -> np.ndarray:
+    """Single-band float32 version of an image (channel mean for H x W x C)."""
+    x = to_float(image)
+    return x.mean(axis=2) if x.ndim == 3 else x
+
+
+def warp_image(slave: np.ndarray, transform: Transform) -> np.ndarray:
+    """Bilinear resampling of ``slave`` into the master frame of ``transform``.
+
+    Parameters
+    ----------
+    slave
+        H_s x W_s (x C) image, any numeric dtype.
+    transform
+        Slave -> master transform.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 image of the master shape (x C), NaN where the slave has no value.
+    """
+    src = to_float(slave)
+    h, w = transform.master_shape
+    if transform.kind == "homography":
+        out = cv2.warpPerspective(
+            src,
+            transform.H,
+            (w, h),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(np.nan,) * 4,
+        )
+    else:
+        out = cv2.remap(
+            src,
+            transform.map_x,
+            transform.map_y,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(np.nan,) * 4,
+        )
+    return out.reshape((h, w) + src.shape[2:])
+
+
+def normalise(image: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Robustly rescale an image to about [0, 1] (p1-p99 of the valid pixels); NaN -> 0."""
+    x = grey(image)
+    valid = np.isfinite(x) if mask is None else (mask & np.isfinite(x))
+    if not np.any(valid):
+        return np.zeros_like(x)
+    lo, hi = np.percentile(x[valid], [1.0, 99.0])
+    scale = hi - lo if hi > lo else 1.0
+    out = (x - lo) / scale
+    out[~valid] = 0.0
+    return np.clip(out, -0.5, 1.5).astype(np.float32)
