@@ -1,0 +1,430 @@
+"""Camera and stereo-pair calibration (Zhang 2000; OpenCV), SPEC §1.
+
+* :func:`calibrate_intrinsics`: one camera from chessboard images, or from heated-disk
+  target images (the only target a thermal camera sees).
+* :func:`calibrate_stereo`: the RGB pair from chessboard pairs (``cv2.stereoCalibrate``
+  after each camera's own calibration), giving the left -> right pose ``(R, T)`` with
+  ``p_right = R @ p_left + T`` (OpenCV convention, camera frames, m).
+
+Images where the target is not found are rejected and named in the result. Rig poses
+(``rig.toml``) are relative to the master camera: :func:`right_pose_in_rig` turns the
+left -> right pose and the left camera's rig pose into the right camera's rig pose, and
+:func:`camera_fields` / :meth:`StereoCalibrationResult.rig_fields` give the
+``[cameras.NAME]`` keys (``fx``, ``fy``, ``cx``, ``cy``, ``distortion``, ``position_mm``,
+``rotation_deg``, following :mod:`phenofuse.geometry`'s convention).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from phenofuse.calibrate.targets import ChessboardTarget, Target, detect_target
+from phenofuse.geometry import rotation_matrix, rotation_to_deg
+
+
+class CalibrationError(ValueError):
+    """Calibration impossible; ``reason``: ``too_few_images``, ``count_mismatch`` or
+    ``size_mismatch``."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """Calibration of one camera.
+
+    Attributes
+    ----------
+    K : numpy.ndarray
+        3 x 3 intrinsic matrix (px).
+    dist : numpy.ndarray
+        OpenCV distortion coefficients k1 k2 p1 p2 k3.
+    image_size : tuple of int
+        (width, height) in px.
+    rms_px : float
+        OpenCV's RMS reprojection error over all points (px).
+    mean_error_px : float
+        Mean reprojection distance over all points (px).
+    per_image_error_px : dict
+        Image name -> mean reprojection distance of its points (px).
+    used, rejected : list of str
+        Images used; images where the target was not found.
+    rvecs, tvecs : list of numpy.ndarray
+        Target pose in each used image (Rodrigues vector, m).
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    image_size: tuple[int, int]
+    rms_px: float
+    mean_error_px: float
+    per_image_error_px: dict[str, float]
+    used: list[str]
+    rejected: list[str]
+    rvecs: list[np.ndarray] = field(repr=False, default_factory=list)
+    tvecs: list[np.ndarray] = field(repr=False, default_factory=list)
+
+    def camera_fields(self) -> dict:
+        """``[cameras.NAME]`` keys: width, height, fx, fy, cx, cy, distortion."""
+        return camera_fields(self.K, self.dist, self.image_size)
+
+
+def camera_fields(K: np.ndarray, dist: np.ndarray, image_size: tuple[int, int]) -> dict:
+    """Intrinsic ``rig.toml`` keys from a camera matrix and distortion coefficients.
+
+    Returns
+    -------
+    dict
+        ``width``, ``height`` (px), ``fx``, ``fy``, ``cx``, ``cy`` (px), ``distortion``
+        (list of 5 floats, k1 k2 p1 p2 k3).
+    """
+    d = np.zeros(5)
+    flat = np.asarray(dist, float).ravel()
+    d[: min(5, flat.size)] = flat[:5]
+    return {
+        "width": int(image_size[0]),
+        "height": int(image_size[1]),
+        "fx": float(K[0, 0]),
+        "fy": float(K[1, 1]),
+        "cx": float(K[0, 2]),
+        "cy": float(K[1, 2]),
+        "distortion": [float(v) for v in d],
+    }
+
+
+def pose_fields(R: np.ndarray, C: np.ndarray) -> dict:
+    """``position_mm`` / ``rotation_deg`` keys of a camera whose rig pose is
+    ``p_rig = R @ p_cam + C`` (C in m)."""
+    return {
+        "position_mm": [float(v) for v in np.asarray(C, float) * 1000.0],
+        "rotation_deg": [float(v) for v in rotation_to_deg(R)],
+    }
+
+
+def right_pose_in_rig(
+    left_R: np.ndarray, left_C: np.ndarray, R: np.ndarray, T: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rig pose of the right camera from the left camera's rig pose and the pair's pose.
+
+    Parameters
+    ----------
+    left_R, left_C
+        Left camera pose in the rig: ``p_rig = left_R @ p_left + left_C`` (C in m).
+    R, T
+        Left -> right pose from stereo calibration: ``p_right = R @ p_left + T`` (T in m).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(right_R, right_C)`` with ``p_rig = right_R @ p_right + right_C``.
+    """
+    left_R = np.asarray(left_R, float)
+    R = np.asarray(R, float)
+    T = np.asarray(T, float).ravel()
+    right_R = left_R @ R.T
+    right_C = np.asarray(left_C, float).ravel() - right_R @ T
+    return right_R, right_C
+
+
+def _detect_all(
+    images: Sequence[np.ndarray], names: Sequence[str], target: Target, polarity: str
+) -> tuple[dict[str, np.ndarray], list[str], tuple[int, int]]:
+    if len(images) != len(names):
+        raise CalibrationError("count_mismatch", f"{len(images)} images but {len(names)} names")
+    found: dict[str, np.ndarray] = {}
+    rejected: list[str] = []
+    size: tuple[int, int] | None = None
+    for img, name in zip(images, names, strict=True):
+        shape = np.asarray(img).shape[:2]
+        if size is None:
+            size = (shape[1], shape[0])
+        elif (shape[1], shape[0]) != size:
+            raise CalibrationError(
+                "size_mismatch", f"image {name!r} is {shape[1]}x{shape[0]} px, expected {size}"
+            )
+        pts = detect_target(img, target, polarity)
+        if pts is None:
+            rejected.append(name)
+        else:
+            found[name] = pts
+    return found, rejected, size or (0, 0)
+
+
+def _flags(fix_k3: bool, tangential: bool) -> int:
+    flags = 0
+    if fix_k3:
+        flags |= cv2.CALIB_FIX_K3
+    if not tangential:
+        flags |= cv2.CALIB_ZERO_TANGENT_DIST
+    return flags
+
+
+def _per_view_errors(obj, img, rvecs, tvecs, K, dist) -> list[np.ndarray]:
+    out = []
+    for o, p, r, t in zip(obj, img, rvecs, tvecs, strict=True):
+        proj, _ = cv2.projectPoints(o, r, t, K, dist)
+        out.append(np.linalg.norm(proj.reshape(-1, 2) - p.reshape(-1, 2), axis=1))
+    return out
+
+
+def calibrate_intrinsics(
+    images: Sequence[np.ndarray],
+    names: Sequence[str],
+    target: Target,
+    polarity: Literal["dark", "bright"] = "dark",
+    fix_k3: bool = True,
+    tangential: bool = True,
+    min_images: int = 3,
+) -> IntrinsicsResult:
+    """Intrinsics and distortion of one camera from images of a planar target.
+
+    Parameters
+    ----------
+    images
+        Grey, RGB or thermal images (any dtype), all the same size.
+    names
+        One name per image (reported in rejections and per-image errors).
+    target
+        :class:`~phenofuse.calibrate.targets.ChessboardTarget` or
+        :class:`~phenofuse.calibrate.targets.DiskTarget`.
+    polarity
+        Disk target only: ``"dark"`` disks (visible, NIR) or ``"bright"`` (thermal).
+    fix_k3
+        Keep the 6th-order radial coefficient at 0 (stable with few or small targets).
+    tangential
+        Estimate the tangential coefficients p1, p2.
+    min_images
+        Fewest images with a detected target.
+
+    Returns
+    -------
+    IntrinsicsResult
+
+    Raises
+    ------
+    CalibrationError
+        ``too_few_images``, ``count_mismatch`` or ``size_mismatch``.
+    """
+    found, rejected, size = _detect_all(images, names, target, polarity)
+    if len(found) < min_images:
+        raise CalibrationError(
+            "too_few_images",
+            f"target found in {len(found)} images, {min_images} needed "
+            f"(rejected: {', '.join(rejected) or 'none'})",
+        )
+    used = list(found)
+    obj = [target.object_points().reshape(-1, 1, 3) for _ in used]
+    img = [found[n].reshape(-1, 1, 2) for n in used]
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+        obj, img, size, None, None, flags=_flags(fix_k3, tangential)
+    )
+    errs = _per_view_errors(obj, img, rvecs, tvecs, K, dist)
+    return IntrinsicsResult(
+        K=K,
+        dist=dist.ravel(),
+        image_size=size,
+        rms_px=float(rms),
+        mean_error_px=float(np.mean(np.concatenate(errs))),
+        per_image_error_px={n: float(e.mean()) for n, e in zip(used, errs, strict=True)},
+        used=used,
+        rejected=rejected,
+        rvecs=[np.asarray(r).ravel() for r in rvecs],
+        tvecs=[np.asarray(t).ravel() for t in tvecs],
+    )
+
+
+@dataclass(frozen=True)
+class StereoCalibrationResult:
+    """Calibration of a stereo pair.
+
+    Attributes
+    ----------
+    left, right : IntrinsicsResult
+        Each camera's intrinsics (refined by the joint calibration) and per-image errors.
+    R, T : numpy.ndarray
+        Left -> right pose: ``p_right = R @ p_left + T`` (T in m).
+    baseline_m : float
+        ``|T|`` (m).
+    rms_px : float
+        RMS reprojection error of the joint calibration (px).
+    mean_error_px : dict
+        ``{"left": ..., "right": ...}`` mean reprojection distance (px).
+    per_image_error_px : dict
+        Pair name -> ``{"left": ..., "right": ...}`` RMS reprojection error (px).
+    used, rejected : list of str
+        Pairs used; pairs where the board was not found in one or both images.
+    """
+
+    left: IntrinsicsResult
+    right: IntrinsicsResult
+    R: np.ndarray
+    T: np.ndarray
+    baseline_m: float
+    rms_px: float
+    mean_error_px: dict[str, float]
+    per_image_error_px: dict[str, dict[str, float]]
+    used: list[str]
+    rejected: list[str]
+
+    def right_pose(
+        self, left_R: np.ndarray | None = None, left_C: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Right camera's rig pose given the left camera's (identity / origin by default)."""
+        left_R = np.eye(3) if left_R is None else left_R
+        left_C = np.zeros(3) if left_C is None else left_C
+        return right_pose_in_rig(left_R, left_C, self.R, self.T)
+
+    def rig_fields(
+        self,
+        left_position_mm: Sequence[float] = (0.0, 0.0, 0.0),
+        left_rotation_deg: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> dict[str, dict]:
+        """``[cameras.NAME]`` keys of both cameras.
+
+        Parameters
+        ----------
+        left_position_mm, left_rotation_deg
+            The left camera's pose relative to the master camera (rig frame), e.g. from the
+            DDTM / registration calibration; the right camera's pose follows from (R, T).
+
+        Returns
+        -------
+        dict
+            ``{"left": {...}, "right": {...}}`` each with width, height, fx, fy, cx, cy,
+            distortion, position_mm, rotation_deg.
+        """
+        lR = rotation_matrix(list(left_rotation_deg))
+        lC = np.asarray(left_position_mm, float) / 1000.0
+        rR, rC = right_pose_in_rig(lR, lC, self.R, self.T)
+        return {
+            "left": {**self.left.camera_fields(), **pose_fields(lR, lC)},
+            "right": {**self.right.camera_fields(), **pose_fields(rR, rC)},
+        }
+
+
+def calibrate_stereo(
+    left_images: Sequence[np.ndarray],
+    right_images: Sequence[np.ndarray],
+    names: Sequence[str],
+    board: ChessboardTarget,
+    fix_k3: bool = True,
+    tangential: bool = True,
+    min_pairs: int = 3,
+) -> StereoCalibrationResult:
+    """Calibrate a stereo pair from simultaneous chessboard images.
+
+    Each camera is calibrated alone (:func:`calibrate_intrinsics` on the pairs where both
+    views show the board), then ``cv2.stereoCalibrate`` refines both cameras' intrinsics
+    and estimates the left -> right pose.
+
+    Parameters
+    ----------
+    left_images, right_images
+        Images of the two cameras, same order.
+    names
+        One name per pair.
+    board
+        The chessboard.
+    fix_k3, tangential
+        See :func:`calibrate_intrinsics`.
+    min_pairs
+        Fewest pairs with the board found in both views.
+
+    Returns
+    -------
+    StereoCalibrationResult
+
+    Raises
+    ------
+    CalibrationError
+        ``too_few_images``, ``count_mismatch`` or ``size_mismatch``.
+    """
+    if not (len(left_images) == len(right_images) == len(names)):
+        raise CalibrationError(
+            "count_mismatch",
+            f"{len(left_images)} left, {len(right_images)} right images, {len(names)} names",
+        )
+    fl, rej_l, size_l = _detect_all(left_images, names, board, "dark")
+    fr, rej_r, size_r = _detect_all(right_images, names, board, "dark")
+    if size_l != size_r:
+        raise CalibrationError("size_mismatch", f"left images {size_l}, right images {size_r}")
+    used = [n for n in names if n in fl and n in fr]
+    rejected = [n for n in names if n not in used]
+    if len(used) < min_pairs:
+        raise CalibrationError(
+            "too_few_images",
+            f"board found in both views of {len(used)} pairs, {min_pairs} needed "
+            f"(rejected: {', '.join(rejected) or 'none'})",
+        )
+    flags = _flags(fix_k3, tangential)
+    obj = [board.object_points().reshape(-1, 1, 3) for _ in used]
+    pl = [fl[n].reshape(-1, 1, 2) for n in used]
+    pr = [fr[n].reshape(-1, 1, 2) for n in used]
+    _, K1, d1, _, _ = cv2.calibrateCamera(obj, pl, size_l, None, None, flags=flags)
+    _, K2, d2, _, _ = cv2.calibrateCamera(obj, pr, size_l, None, None, flags=flags)
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-10)
+    out = cv2.stereoCalibrateExtended(
+        obj,
+        pl,
+        pr,
+        K1,
+        d1,
+        K2,
+        d2,
+        size_l,
+        None,
+        None,
+        flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS,
+        criteria=criteria,
+    )
+    rms, K1, d1, K2, d2, R, T = out[:7]
+    rvecs, tvecs, per_view = out[9], out[10], out[11]
+    # per-camera errors with the refined intrinsics; right poses follow from (R, T)
+    err_l = _per_view_errors(obj, pl, rvecs, tvecs, K1, d1)
+    rv_r, tv_r = [], []
+    for r, t in zip(rvecs, tvecs, strict=True):
+        Rb, _ = cv2.Rodrigues(r)
+        rv_r.append(cv2.Rodrigues(R @ Rb)[0])
+        tv_r.append(R @ np.asarray(t).reshape(3, 1) + T.reshape(3, 1))
+    err_r = _per_view_errors(obj, pr, rv_r, tv_r, K2, d2)
+
+    def result(K, d, errs, rv, tv, rej):
+        return IntrinsicsResult(
+            K=K,
+            dist=np.asarray(d).ravel(),
+            image_size=size_l,
+            rms_px=float(np.sqrt(np.mean(np.concatenate(errs) ** 2))),
+            mean_error_px=float(np.mean(np.concatenate(errs))),
+            per_image_error_px={n: float(e.mean()) for n, e in zip(used, errs, strict=True)},
+            used=used,
+            rejected=rej,
+            rvecs=[np.asarray(v).ravel() for v in rv],
+            tvecs=[np.asarray(v).ravel() for v in tv],
+        )
+
+    per_view = np.asarray(per_view).reshape(len(used), 2)
+    return StereoCalibrationResult(
+        left=result(K1, d1, err_l, rvecs, tvecs, rej_l),
+        right=result(K2, d2, err_r, rv_r, tv_r, rej_r),
+        R=np.asarray(R, float),
+        T=np.asarray(T, float).ravel(),
+        baseline_m=float(np.linalg.norm(T)),
+        rms_px=float(rms),
+        mean_error_px={
+            "left": float(np.mean(np.concatenate(err_l))),
+            "right": float(np.mean(np.concatenate(err_r))),
+        },
+        per_image_error_px={
+            n: {"left": float(per_view[i, 0]), "right": float(per_view[i, 1])}
+            for i, n in enumerate(used)
+        },
+        used=used,
+        rejected=rejected,
+    )

@@ -1,0 +1,189 @@
+"""Calibration recovers known cameras from rendered target images (SPEC §1)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from phenofuse.calibrate.intrinsics import (
+    CalibrationError,
+    calibrate_intrinsics,
+    calibrate_stereo,
+    camera_fields,
+    right_pose_in_rig,
+)
+from phenofuse.calibrate.targets import ChessboardTarget, DiskTarget, render_target
+from phenofuse.config import CameraConfig
+from phenofuse.geometry import PinholeCamera, relative_pose, rotation_matrix
+
+PX_PER_MM = 4.0
+
+# Board poses: (distance m, angles about x, y, z in deg, centre offset x, y in m).
+POSES = [
+    (0.75, (0, 0, 0), (0.0, 0.0)),
+    (0.80, (25, 0, 3), (0.08, 0.05)),
+    (0.80, (-25, 5, -4), (-0.08, -0.05)),
+    (0.85, (5, 28, 2), (0.10, -0.06)),
+    (0.85, (-4, -28, 6), (-0.10, 0.06)),
+    (0.70, (18, 18, 10), (0.0, 0.07)),
+    (0.90, (-18, 20, -8), (0.12, 0.0)),
+    (0.75, (15, -20, 30), (-0.12, 0.0)),
+    (0.95, (-20, -15, -25), (0.0, -0.08)),
+    (0.70, (10, 10, 90), (0.05, 0.05)),
+]
+
+
+def _pose(size_m, distance, angles, offset):
+    R = rotation_matrix(angles)
+    centre = np.array([offset[0], offset[1], distance])
+    return R, centre - R @ np.array([size_m[0] / 2, size_m[1] / 2, 0.0])
+
+
+def _shoot(cam, picture, origin, R, t, seed, background=0.5, blur=0.7, noise=0.01, rays=None):
+    img = render_target(cam, picture, origin, PX_PER_MM, R, t, background, rays)
+    img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = img + np.random.default_rng(seed).normal(0, noise, img.shape).astype(np.float32)
+    return np.clip(img * 255, 0, 255).astype(np.uint8)
+
+
+def _camera(name, width, height, f, dist, R=None, C=None):
+    K = np.array([[f, 0, width / 2 + 4.2], [0, f * 1.001, height / 2 - 3.1], [0, 0, 1]])
+    return PinholeCamera(
+        name,
+        width,
+        height,
+        K,
+        np.asarray(dist, float),
+        np.eye(3) if R is None else R,
+        np.zeros(3) if C is None else np.asarray(C, float),
+    )
+
+
+def test_chessboard_intrinsics_recovered_and_bad_image_rejected():
+    cam = _camera("ms800", 1280, 1024, 1818.0, (-0.12, 0.08, 0.0005, -0.0003, 0))
+    board = ChessboardTarget(10, 7, 24.0)
+    picture, origin = board.image(PX_PER_MM)
+    picture = cv2.GaussianBlur(picture, (0, 0), 1.0)
+    rays = cam.rays(cam.pixel_grid())
+    size = (board.squares_x * 0.024, board.squares_y * 0.024)
+    images, names = [], []
+    for i, (d, ang, off) in enumerate(POSES):
+        R, t = _pose(size, d, ang, off)
+        images.append(_shoot(cam, picture, origin, R, t, i, rays=rays))
+        names.append(f"view_{i:02d}.tif")
+    images.append(np.full((1024, 1280), 90, np.uint8))  # lens cap: no board
+    names.append("blank.tif")
+    res = calibrate_intrinsics(images, names, board)
+    print(res.K, res.dist, res.rms_px, res.per_image_error_px)
+    assert res.rejected == ["blank.tif"]
+    assert len(res.used) == len(POSES)
+    assert res.K[0, 0] == pytest.approx(cam.K[0, 0], rel=0.005)  # SPEC: focal within 0.5 %
+    assert res.K[1, 1] == pytest.approx(cam.K[1, 1], rel=0.005)
+    assert res.K[0, 2] == pytest.approx(cam.K[0, 2], abs=3.0)
+    assert res.K[1, 2] == pytest.approx(cam.K[1, 2], abs=3.0)
+    assert res.dist[0] == pytest.approx(cam.dist[0], abs=0.02)
+    # thesis: 0.11-0.12 px on real boards; rendered corners are found to ~0.05 px
+    assert res.mean_error_px < 0.15
+    assert set(res.per_image_error_px) == set(res.used)
+    fields = res.camera_fields()
+    CameraConfig(kind="mono", bit_depth=10, band_nm=800, **fields)  # valid rig.toml keys
+
+
+def test_disk_target_intrinsics_of_thermal_camera():
+    f = 320 / np.tan(np.radians(33.0 / 2))  # 640 px, HFOV 33°
+    cam = _camera("thermal", 640, 480, f, (-0.15, 0.1, 0, 0, 0))
+    target = DiskTarget()
+    picture, origin = target.image(PX_PER_MM, disk_value=40.0, plate_value=0.0)
+    picture = cv2.GaussianBlur(picture, (0, 0), 5.0 * PX_PER_MM)  # heat diffusion (5 mm)
+    size = tuple(v / 1000 for v in target.plate_mm)
+    rays = cam.rays(cam.pixel_grid())
+    images = []
+    for i, (d, ang, off) in enumerate(POSES):
+        R, t = _pose(size, d + 0.35, ang, off)
+        img = render_target(cam, picture, origin, PX_PER_MM, R, t, 15.0, rays)
+        rng = np.random.default_rng(10 + i)
+        images.append(img + rng.normal(0, 0.05, img.shape).astype(np.float32))
+    res = calibrate_intrinsics(
+        images, [f"t{i}" for i in range(len(images))], target, polarity="bright", tangential=False
+    )
+    print(res.K, res.dist, res.rms_px, res.rejected)
+    assert not res.rejected
+    # 12 points per view give a weaker calibration than a chessboard: 1 % on the focal
+    assert res.K[0, 0] == pytest.approx(cam.K[0, 0], rel=0.01)
+    assert res.mean_error_px < 0.3  # thesis thermal calibration: 0.24 px
+
+
+def test_stereo_calibration_recovers_focal_and_baseline():
+    f = 1280 / 2 / np.tan(np.radians(44.3 / 2))  # thesis pair after 2 x 2 binning
+    left = _camera("rgb_left", 1280, 1024, f, (-0.05, 0.02, 0, 0, 0), C=(-0.025, 0, 0))
+    right = _camera(
+        "rgb_right",
+        1280,
+        1024,
+        f * 1.003,
+        (-0.045, 0.015, 0, 0, 0),
+        R=rotation_matrix([0.3, -0.5, 0.2]),
+        C=(0.0252, 0.0004, -0.0003),
+    )
+    board = ChessboardTarget(10, 7, 26.0)
+    picture, origin = board.image(PX_PER_MM)
+    picture = cv2.GaussianBlur(picture, (0, 0), 1.0)
+    size = (board.squares_x * 0.026, board.squares_y * 0.026)
+    rl, rr = left.rays(left.pixel_grid()), right.rays(right.pixel_grid())
+    L, Rimg, names = [], [], []
+    for i, (d, ang, off) in enumerate(POSES):
+        Rb, t = _pose(size, d + 0.1, ang, off)
+        L.append(_shoot(left, picture, origin, Rb, t, 2 * i, rays=rl))
+        Rimg.append(_shoot(right, picture, origin, Rb, t, 2 * i + 1, rays=rr))
+        names.append(f"pair_{i:02d}")
+    # a pair whose right image misses the board is rejected by name
+    L.append(L[0])
+    Rimg.append(np.full_like(Rimg[0], 128))
+    names.append("right_covered")
+    res = calibrate_stereo(L, Rimg, names, board)
+    R_true, T_true = relative_pose(left, right)
+    print(res.baseline_m, res.T, res.rms_px, res.mean_error_px, res.rejected)
+    assert res.rejected == ["right_covered"]
+    assert res.baseline_m == pytest.approx(np.linalg.norm(T_true), abs=0.001)  # SPEC: 1 mm
+    assert res.left.K[0, 0] == pytest.approx(left.K[0, 0], rel=0.005)
+    assert res.right.K[0, 0] == pytest.approx(right.K[0, 0], rel=0.005)
+    angle = np.degrees(np.arccos(np.clip((np.trace(res.R @ R_true.T) - 1) / 2, -1, 1)))
+    assert angle < 0.1
+    assert res.mean_error_px["left"] < 0.15 and res.mean_error_px["right"] < 0.15
+    assert set(res.per_image_error_px["pair_03"]) == {"left", "right"}
+    # right camera pose in the rig from the left camera's pose
+    fields = res.rig_fields(left_position_mm=[-25.0, 0.0, 0.0])
+    assert np.allclose(fields["right"]["position_mm"], right.C * 1000, atol=1.0)
+    assert np.allclose(fields["right"]["rotation_deg"], [0.3, -0.5, 0.2], atol=0.1)
+    CameraConfig(kind="rgb", bit_depth=12, **fields["right"])
+
+
+def test_right_pose_in_rig_inverts_relative_pose():
+    left_R, left_C = rotation_matrix([1.0, -2.0, 0.5]), np.array([0.1, -0.05, 0.01])
+    right = PinholeCamera(
+        "r",
+        10,
+        10,
+        np.eye(3),
+        np.zeros(5),
+        rotation_matrix([0.4, 3.0, -1.0]),
+        np.array([0.15, -0.05, 0.0]),
+    )
+    left = PinholeCamera("l", 10, 10, np.eye(3), np.zeros(5), left_R, left_C)
+    R, T = relative_pose(left, right)  # p_right = R p_left + T
+    rR, rC = right_pose_in_rig(left_R, left_C, R, T)
+    np.testing.assert_allclose(rR, right.R, atol=1e-12)
+    np.testing.assert_allclose(rC, right.C, atol=1e-12)
+
+
+def test_too_few_images_raise_typed_error():
+    board = ChessboardTarget()
+    blank = [np.zeros((240, 320), np.uint8)] * 3
+    with pytest.raises(CalibrationError) as exc:
+        calibrate_intrinsics(blank, ["a", "b", "c"], board)
+    assert exc.value.reason == "too_few_images"
+    with pytest.raises(CalibrationError) as exc:
+        calibrate_intrinsics(blank, ["a", "b"], board)
+    assert exc.value.reason == "count_mismatch"
+    assert camera_fields(np.eye(3), np.zeros(4), (320, 240))["distortion"] == [0.0] * 5
