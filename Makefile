@@ -20,10 +20,17 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) ## Create .venv and install phenofuse with its dev extras (idempotent)
 
+browser: ## Install Debian's headless Chromium + ChromeDriver (report tests) if missing
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || { \
+	  echo "installing chromium and chromium-driver (Debian packages)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    chromium chromium-driver >/dev/null) || \
+	  { echo "could not install chromium: install the Debian packages chromium and chromium-driver"; exit 1; }; }
+
 demo: setup ## Make a small example campaign, run the pipeline on it, say where results are
 	$(BIN)/python -m phenofuse.demo $(DEMO_DIR)
 
-test: setup ## Run the test suite
+test: setup browser ## Run the test suite
 	$(BIN)/python -m pytest
 
 bench: setup ## Run the benchmarks (speed ratios measured in one run)
@@ -36,4 +43,4 @@ lint: setup ## Lint and check formatting with ruff
 clean: ## Remove the virtual environment, caches and demo output
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache
 
-.PHONY: help setup demo test bench lint clean
+.PHONY: help setup browser demo test bench lint clean

@@ -179,6 +179,16 @@ def run(
     )
 
 
+def _register_stage_commands() -> None:
+    """Commands whose implementation lives with their stage."""
+    from phenofuse.simulate.cli import simulate
+
+    app.command("simulate")(simulate)
+
+
+_register_stage_commands()
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
 
