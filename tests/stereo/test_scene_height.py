@@ -24,7 +24,8 @@ PLANT_LABELS = [syn.BOX_LOW, syn.BOX_HIGH, syn.SLOPE_30, syn.SLOPE_45]
 def yun_result(thesis_scene):
     s = thesis_scene
     plant = np.isin(s["labels"], PLANT_LABELS)
-    params = StereoParams(fill="yun", camera_ground_distance_m=s["ground"])
+    # a 64-px initial range: the 0.5 m box top (~78 px) forces a widening
+    params = StereoParams(fill="yun", camera_ground_distance_m=s["ground"], num_disparities=64)
     return stereo_capture(s["left"], s["right"], s["left_cam"], s["right_cam"], params, plant)
 
 

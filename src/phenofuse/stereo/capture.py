@@ -186,12 +186,14 @@ def stereo_capture(
         min_ear_pixels=params.min_ear_pixels,
     )
     leaf = plant if ears is None else plant & ~ears
+    # the 3-D points carry the matching grid's resolution: fit planes on a grid subsampled
+    # by the binning factor (same window in metres, 1/b^2 of the work)
     angles = leaf_angles(
-        points,
-        leaf,
-        params.leaf_angle_window,
+        points[::b, ::b],
+        leaf[::b, ::b],
+        max(3, params.leaf_angle_window // b) | 1,
         params.leaf_angle_min_fraction,
-        params.leaf_angle_stride,
+        max(1, params.leaf_angle_stride // b),
         params.leaf_angle_bin_deg,
         max_residual_m=params.leaf_angle_max_residual_m,
     )

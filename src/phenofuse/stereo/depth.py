@@ -69,10 +69,7 @@ def left_points(
         float32 ``H x W x 3`` points (x, y, z) in metres in the left camera frame, NaN where
         no disparity is available; ``H x W`` is the original left image size.
     """
-    coords = rectification.left_rectified_coords()
-    off = (binning - 1) / 2.0
-    mx = (coords[..., 0] - off) / binning
-    my = (coords[..., 1] - off) / binning
+    mx, my = rectification.sampling_maps(binning)
     d = cv2.remap(
         np.asarray(disparity, dtype=np.float32),
         mx,
@@ -81,15 +78,9 @@ def left_points(
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=float("nan"),
     )
-    f = rectification.focal_px
-    cx, cy = rectification.principal_point
-    z = depth_from_disparity(d, f, rectification.baseline_m, scale=binning)
-    rect = np.empty(z.shape + (3,), np.float32)
-    rect[..., 0] = (coords[..., 0] - cx) * z / f
-    rect[..., 1] = (coords[..., 1] - cy) * z / f
-    rect[..., 2] = z
-    # rectified = R1 @ left  ->  left = R1^T @ rectified (row vectors: rect @ R1)
-    return (rect.reshape(-1, 3) @ rectification.R1.astype(np.float32)).reshape(rect.shape)
+    z = depth_from_disparity(d, rectification.focal_px, rectification.baseline_m, scale=binning)
+    # rectified point = z * [(x_r - cx) / f, (y_r - cy) / f, 1]; left = R1^T @ rectified
+    return z[..., None] * rectification.left_rays()
 
 
 def estimate_ground_distance(

@@ -173,26 +173,34 @@ def leaf_angles(
         edges = np.r_[edges, 90.0]
     if not use.any():
         return LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
-    # Centre on the mean leaf point so that float64 box sums keep their precision.
+    # Centre on the mean leaf point so that float64 sums keep their precision; window
+    # sums come from integral images, read only at the sampled window centres.
     centre = pts[use].mean(axis=0).astype(np.float64)
-    w = np.where(use, 1.0, 0.0)
-    p = [np.where(use, pts[..., k].astype(np.float64) - centre[k], 0.0) for k in range(3)]
-    ksize = (window, window)
+    H, W = use.shape
+    r = window // 2
+    cy, cx = np.mgrid[stride // 2 : H : stride, stride // 2 : W : stride]
+    keep = use[cy, cx]
+    cy, cx = cy[keep], cx[keep]
+    y0, y1 = np.clip(cy - r, 0, H), np.clip(cy + r + 1, 0, H)
+    x0, x1 = np.clip(cx - r, 0, W), np.clip(cx + r + 1, 0, W)
 
-    def box(a: np.ndarray) -> np.ndarray:
-        return cv2.boxFilter(a, cv2.CV_64F, ksize, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    def window_sum(a: np.ndarray) -> np.ndarray:
+        ii = cv2.integral(a, sdepth=cv2.CV_64F)
+        return ii[y1, x1] - ii[y0, x1] - ii[y1, x0] + ii[y0, x0]
 
-    sl = (slice(stride // 2, None, stride), slice(stride // 2, None, stride))
-    n = box(w)[sl]
-    centres = use[sl] & (n >= min_fraction * window * window)
-    if not centres.any():
+    n = window_sum(use.astype(np.float64))
+    ok = n >= min_fraction * window * window
+    if not ok.any():
         return LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
-    n = n[centres]
-    s = [box(p[k])[sl][centres] / n for k in range(3)]
+    cy, cx, y0, y1, x0, x1, n = cy[ok], cx[ok], y0[ok], y1[ok], x0[ok], x1[ok], n[ok]
+    p = [
+        np.where(use, pts[..., k] - np.float32(centre[k]), 0.0).astype(np.float64) for k in range(3)
+    ]
+    s = [window_sum(p[k]) / n for k in range(3)]
     cov = np.empty((n.size, 3, 3))
     for i in range(3):
         for j in range(i, 3):
-            c = box(p[i] * p[j])[sl][centres] / n - s[i] * s[j]
+            c = window_sum(p[i] * p[j]) / n - s[i] * s[j]
             cov[:, i, j] = c
             cov[:, j, i] = c
     vals, vecs = np.linalg.eigh(cov)

@@ -130,6 +130,9 @@ def to_8bit_pair(
         ``blank_image`` when an image holds a single value (all black, lens cap).
     """
     depth = infer_bit_depth(left) if bit_depth is None else bit_depth
+    la, ra = np.asarray(left), np.asarray(right)
+    if la.dtype == np.uint16 and ra.dtype == np.uint16:
+        return _uint16_to_8bit(la, ra, low_pct, high_pct)
     gl, gr = to_grey(left), to_grey(right)
     for name, g in (("left", gl), ("right", gr)):
         if not np.isfinite(g).any() or float(np.nanmax(g)) <= float(np.nanmin(g)):
@@ -150,6 +153,34 @@ def to_8bit_pair(
         v = np.nan_to_num((g - lo) * scale, nan=0.0)
         out.append(np.clip(np.rint(v), 0, 255).astype(np.uint8))
     return out[0], out[1]
+
+
+def _grey16(img: np.ndarray, name: str) -> np.ndarray:
+    if img.ndim == 3 and img.shape[2] >= 3:
+        return cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[..., 0]
+    if img.ndim == 2:
+        return img
+    raise StereoInputError("bad_shape", f"the {name} image has shape {img.shape}")
+
+
+def _uint16_to_8bit(
+    left: np.ndarray, right: np.ndarray, low_pct: float, high_pct: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`to_8bit_pair` for uint16 input through a 65536-entry look-up table."""
+    gl, gr = _grey16(left, "left"), _grey16(right, "right")
+    for name, g in (("left", gl), ("right", gr)):
+        if int(g.max()) <= int(g.min()):
+            raise StereoInputError("blank_image", f"the {name} image holds a single value")
+    step = max(1, int(np.sqrt(gl.size / 250_000)))
+    sample = np.concatenate([gl[::step, ::step].ravel(), gr[::step, ::step].ravel()])
+    lo, hi = np.percentile(sample, [low_pct, high_pct])
+    if hi <= lo:
+        lo, hi = float(sample.min()), float(sample.max())
+    levels = np.arange(65536, dtype=np.float64)
+    lut = np.clip(np.rint((levels - lo) * 255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+    return lut[gl], lut[gr]
 
 
 def bin_image(image: np.ndarray, factor: int) -> np.ndarray:

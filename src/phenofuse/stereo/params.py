@@ -90,8 +90,9 @@ class StereoParams(Section):
         0, description="Smallest disparity searched, in matching-grid px (after binning)", unit="px"
     )
     num_disparities: int = field(
-        64,
-        description="Width of the disparity search range in matching-grid px (multiple of 16)",
+        96,
+        description="Width of the disparity search range in matching-grid px (multiple of 16); "
+        "96 covers 1.0-1.6 m on the thesis pair after binning, widening handles the rest",
         unit="px",
         ge=16,
         multiple_of=16,
@@ -207,7 +208,8 @@ class StereoParams(Section):
     # 3-D descriptors ---------------------------------------------------------------------
     leaf_angle_window: int = field(
         31,
-        description="Side of the pixel window whose 3-D leaf points are fitted by a plane",
+        description="Side of the pixel window (original left grid) whose 3-D leaf points are "
+        "fitted by a plane; evaluated on the matching grid (divided by the binning)",
         unit="px",
         ge=3,
     )
@@ -225,7 +227,10 @@ class StereoParams(Section):
         gt=0,
     )
     leaf_angle_stride: int = field(
-        4, description="Plane fits are evaluated every stride pixels", unit="px", ge=1
+        8,
+        description="Plane fits are evaluated every stride pixels (original grid)",
+        unit="px",
+        ge=1,
     )
     leaf_angle_bin_deg: float = field(
         10.0, description="Bin width of the leaf zenith-angle distribution", unit="deg", gt=0, le=90

@@ -114,6 +114,42 @@ class Rectification:
             self._maps["inverse"] = rect.reshape(self.height, self.width, 2).astype(np.float32)
         return self._maps["inverse"]
 
+    def left_rays(self) -> np.ndarray:
+        """Viewing direction of every original left pixel, scaled to unit rectified depth.
+
+        Returns
+        -------
+        numpy.ndarray
+            float32 ``H x W x 3``: ``R1^T @ [(x_r - cx) / f, (y_r - cy) / f, 1]`` in the
+            left camera frame, so that the 3-D point seen at depth ``z_rect`` (rectified
+            frame) is ``z_rect * left_rays()``. Cached.
+        """
+        if "rays" not in self._maps:
+            c = self.left_rectified_coords()
+            f = self.focal_px
+            cx, cy = self.principal_point
+            xn = (c[..., 0] - cx) / f
+            yn = (c[..., 1] - cy) / f
+            R = self.R1.astype(np.float32)
+            rays = np.empty(c.shape[:2] + (3,), np.float32)
+            for i in range(3):
+                rays[..., i] = R[0, i] * xn + R[1, i] * yn + R[2, i]
+            self._maps["rays"] = rays
+        return self._maps["rays"]
+
+    def sampling_maps(self, binning: int) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (x, y) of every original left pixel in the rectified grid binned by
+        ``binning`` (float32 ``H x W`` maps for ``cv2.remap``). Cached."""
+        key = f"sample{binning}"
+        if key not in self._maps:
+            c = self.left_rectified_coords()
+            off = (binning - 1) / 2.0
+            self._maps[key] = (
+                np.ascontiguousarray((c[..., 0] - off) / binning),
+                np.ascontiguousarray((c[..., 1] - off) / binning),
+            )
+        return self._maps[key]
+
 
 def _camera_key(cam: PinholeCamera) -> tuple:
     return (
