@@ -163,7 +163,12 @@ def fill_depth_holes(
         if not np.any(hole):
             break
         valid = (~hole).astype(np.float32)
-        count = cv2.boxFilter(valid, -1, (window_px, window_px), normalize=False) - valid
+        count = (
+            cv2.boxFilter(
+                valid, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT
+            )
+            - valid
+        )
         far = cv2.dilate(np.where(hole, -np.inf, z).astype(np.float32), kernel)
         fill = hole & (count >= need) & np.isfinite(far)
         if not np.any(fill):

@@ -75,8 +75,12 @@ def local_mean(image: np.ndarray, weights: np.ndarray, window_px: int) -> np.nda
         return np.stack([local_mean(x[..., c], weights, window_px) for c in range(x.shape[2])], -1)
     xv = np.where(np.isfinite(x) & (w > 0), x, 0.0).astype(np.float32)
     wv = np.where(np.isfinite(x), w, 0.0).astype(np.float32)
-    num = cv2.boxFilter(xv * wv, -1, (window_px, window_px), normalize=False)
-    den = cv2.boxFilter(wv, -1, (window_px, window_px), normalize=False)
+    num = cv2.boxFilter(
+        xv * wv, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT
+    )
+    den = cv2.boxFilter(
+        wv, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT
+    )
     with np.errstate(invalid="ignore", divide="ignore"):
         out = num / den
     out[den <= 1e-6] = np.nan

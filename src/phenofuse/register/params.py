@@ -155,7 +155,7 @@ class DepthParams(Section):
         5, description="Window of the conservative depth hole filling (odd)", unit="px", ge=3
     )
     hole_fill_min_valid: float = field(
-        0.5,
+        0.3,
         description="Share of valid neighbours a hole pixel needs before it is filled",
         gt=0,
         le=1,
@@ -210,9 +210,10 @@ class PlausibilityParams(Section):
         le=1,
     )
     blur_ratio_min: float = field(
-        0.15,
-        description="A slave whose normalised sharpness (in the master frame) is below this "
-        "share of the master's is flagged blurred and never warped",
+        0.05,
+        description="A slave whose sharpness (Laplacian / image variance, in the master frame) "
+        "is below this share of the master's is flagged blurred and never warped (sharp "
+        "slaves: 0.3-0.9, Gaussian blur of 3 px: ~0.03)",
         ge=0,
     )
 

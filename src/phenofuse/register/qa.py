@@ -46,12 +46,20 @@ class Plausibility:
 
 
 def sharpness(image: np.ndarray, valid: np.ndarray | None = None) -> float:
-    """Contrast-normalised sharpness: mean gradient magnitude of the p1-p99 rescaled image."""
-    x = cv2.GaussianBlur(normalise(image, valid), (0, 0), 1.0)
-    g = cv2.magnitude(cv2.Sobel(x, cv2.CV_32F, 1, 0), cv2.Sobel(x, cv2.CV_32F, 0, 1))
-    v = np.isfinite(grey(image)) if valid is None else valid
-    v = cv2.erode(v.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    return float(g[v].mean()) if np.any(v) else 0.0
+    """Scale-free sharpness: variance of the Laplacian over the variance of the image.
+
+    Computed after a 1-px Gaussian (noise) on the valid pixels (eroded by 3 px); a Gaussian
+    blur of sigma 3 px divides it by ~30, contrast changes leave it unchanged.
+    """
+    x = grey(image)
+    v = np.isfinite(x) if valid is None else (valid & np.isfinite(x))
+    if not np.any(v):
+        return 0.0
+    x = np.where(v, x, float(np.mean(x[v]))).astype(np.float32)
+    lap = cv2.Laplacian(cv2.GaussianBlur(x, (0, 0), 1.0), cv2.CV_32F)
+    v = cv2.erode(v.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    var = float(x[v].var()) if np.any(v) else 0.0
+    return float(lap[v].var()) / var if var > 0 else 0.0
 
 
 def check_black(image: np.ndarray, full_scale: float | None, params: PlausibilityParams) -> None:

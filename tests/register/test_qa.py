@@ -1,0 +1,145 @@
+"""QA helpers, fusion and the strategy rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phenofuse.calibrate.ddtm import geometric_ddtm
+from phenofuse.register import RegistrationParams, Transform, canopy_distance, register_slave
+from phenofuse.register.bspline import jacobian_determinant
+from phenofuse.register.fusion import largest_rectangle, local_mean
+from phenofuse.register.params import StrategyConfig
+from phenofuse.register.qa import (
+    checkerboard,
+    control_point_error_mm,
+    field_plausibility,
+    homography_plausibility,
+    overlay,
+    plant_mask_error,
+)
+
+PQ = RegistrationParams().plausibility
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def test_homography_plausibility_rules():
+    H0 = np.array([[1.0, 0, 10], [0, 1.0, -5], [0, 0, 1]])
+    assert homography_plausibility(H0 @ np.diag([1.0, 1.0, 1.0]), H0, (640, 512), PQ).ok
+    shifted = H0.copy()
+    shifted[0, 2] += 100
+    v = homography_plausibility(shifted, H0, (640, 512), PQ)
+    assert not v.ok and v.reason.startswith("corner_shift")
+    flipped = np.diag([-1.0, 1.0, 1.0]) @ H0
+    assert not homography_plausibility(flipped, H0, (640, 512), PQ).ok
+    folded = np.array([[1.0, 0, 0], [0, 1.0, 0], [0.004, 0, 1]])  # horizon inside the frame
+    assert not homography_plausibility(folded, np.eye(3), (640, 512), PQ).ok
+    assert not homography_plausibility(np.full((3, 3), np.nan), H0, (640, 512), PQ).ok
+
+
+def test_jacobian_detects_folds():
+    y, x = np.mgrid[0:64, 0:64].astype(np.float32)
+    smooth = 2.0 * np.sin(x / 10.0)
+    assert jacobian_determinant(smooth, np.zeros_like(smooth)).min() > 0.5
+    fold = -1.5 * x  # p -> p - 1.5 x: orientation reversed
+    jac = jacobian_determinant(fold, np.zeros_like(fold))
+    assert jac.max() < 0
+    m = {"min_jacobian": float(jac.min()), "max_jacobian": 1.0, "max_displacement_px": 3.0}
+    assert not field_plausibility(m, PQ).ok
+
+
+def test_plant_mask_error_and_control_points():
+    master = np.zeros((10, 10), bool)
+    master[2:8, 2:8] = True
+    slave = np.roll(master, 1, axis=1)
+    # 6 of the 36 slave plant pixels fall outside the master mask
+    assert plant_mask_error(master, slave) == pytest.approx(100 * 6 / 36)
+    assert np.isnan(plant_mask_error(master, np.zeros_like(master)))
+    T = Transform.homography(np.array([[1.0, 0, 2.0], [0, 1, 0], [0, 0, 1]]), (10, 10))
+    # master px (5, 5) reads slave (3, 5); the truth is (4, 5): 1 px at 1.6 m, f = 1600 px
+    e = control_point_error_mm(
+        T, np.array([[5.0, 5.0]]), np.array([[4.0, 5.0]]), np.array([1.6]), 1600.0
+    )
+    assert e[0] == pytest.approx(1.0)
+
+
+def test_largest_rectangle_and_local_mean():
+    m = np.zeros((100, 120), bool)
+    m[10:90, 20:110] = True
+    m[50:60, 20:30] = False
+    x0, y0, x1, y1 = largest_rectangle(m, cell_px=2)
+    assert m[y0:y1, x0:x1].all()
+    assert (x1 - x0) * (y1 - y0) >= 80 * 80
+    img = np.arange(25, dtype=np.float32).reshape(5, 5)
+    w = np.ones((5, 5), bool)
+    w[0, 0] = False
+    out = local_mean(img, w, 3)
+    assert out[2, 2] == pytest.approx(img[1:4, 1:4].mean())
+    assert out[0, 1] == pytest.approx(np.mean([1, 2, 5, 6, 7]))
+
+
+def test_visuals_shapes():
+    a = np.random.default_rng(0).random((64, 96)).astype(np.float32)
+    cb = checkerboard(a, 1 - a, tile_px=16)
+    assert cb.shape == (64, 96) and cb.dtype == np.uint8
+    assert cb[0, 0] != cb[0, 16] or cb[1, 1] != cb[1, 17]
+    ov = overlay(a, a)
+    assert ov.shape == (64, 96, 3) and np.array_equal(ov[..., 0], ov[..., 1])
+
+
+def test_thermal_never_gets_a_bspline():
+    with pytest.raises(ValueError, match="never get a B-spline"):
+        StrategyConfig(methods=["ddtm"], thermal_methods=["bspline"], erosion_px=1, window_px=1)
+    p = RegistrationParams(strategy="accurate")
+    assert "bspline" not in p.chain(thermal=True)
+    with pytest.raises(ValueError, match="strategy"):
+        RegistrationParams(strategy="fast", strategies={})
+
+
+def test_accurate_bspline_on_synthetic(capture):
+    """DDTM + B-spline (coarse) on 900 nm beats DDTM; thermal is forced to a global method."""
+    d = canopy_distance(capture.depth)
+    m = capture.cameras["ms800"]
+    p = RegistrationParams(strategy="accurate")
+    r = register_slave(
+        capture.images["ms800"],
+        capture.images["ms900"],
+        m,
+        capture.cameras["ms900"],
+        p.chain(False),
+        p,
+        d,
+        name="ms900",
+    )
+    assert r.method == "bspline"
+    P, Q, Z = capture.control_points("ms900", n=200, seed=3)
+    f = capture.cameras["ms900"].K[0, 0]
+    e_bs = np.nanmean(control_point_error_mm(r.transform, P, Q, Z, f))
+    H = geometric_ddtm(capture.cameras["ms900"], m, d)
+    e_dd = np.nanmean(control_point_error_mm(Transform.homography(H, (512, 640)), P, Q, Z, f))
+    # measured: 0.6 mm vs 5.3 mm (thesis 900 nm: B-spline 1.9 mm, DDTM 5.2 mm)
+    assert e_bs < 0.5 * e_dd, (e_bs, e_dd)
+    rt = register_slave(
+        capture.images["ms800"],
+        capture.images["thermal"],
+        m,
+        capture.cameras["thermal"],
+        ["bspline", "ecc", "ddtm"],
+        p,
+        d,
+        name="thermal",
+        kind="thermal",
+    )
+    assert rt.attempts[0].reason.startswith("skipped: thermal")
+    assert rt.method in ("ecc", "ddtm")
+    fine = register_slave(
+        capture.images["ms800"],
+        capture.images["ms490"],
+        m,
+        capture.cameras["ms490"],
+        ["bspline_fine", "ddtm"],
+        p,
+        d,
+        name="ms490",
+    )
+    assert fine.attempts[0].reason.startswith("skipped: fine B-spline is mono-modal")

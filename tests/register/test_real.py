@@ -1,0 +1,88 @@
+"""Real images: ECC and B-spline improve mutual information and stay plausible.
+
+* MicaSense RedEdge flight capture (``micasense_rededge_2017``, MIT, (c) 2017 MicaSense):
+  five lenses a few cm apart at ~73 m, so the calibration-free start is the identity (the
+  DDTM of a distant plane); master = NIR (840 nm), as the 800-nm camera in the thesis.
+* PlantCV VIS/NIR pair (``plantcv_vis_nir``, MPL-2.0): an RGB 2454 x 2056 and a NIR
+  320 x 254 camera of one cabinet; the start is a similarity read off the cabinet frame.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import tifffile
+
+from phenofuse.register import RegistrationParams, Transform, register_bspline, register_ecc
+from phenofuse.register.params import BsplineParams
+from phenofuse.register.qa import field_plausibility, homography_plausibility, mutual_information
+
+PQ = RegistrationParams().plausibility
+# ITK's SWIG bindings emit thousands of DeprecationWarnings on import
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def _mica(shared_data, band):
+    img = tifffile.imread(shared_data / "micasense_rededge_2017" / f"IMG_0001_{band}.tif")
+    assert img.dtype == np.uint16 and img.shape == (960, 1280)
+    # half size keeps the test fast; 12-bit data left-justified in 16 bits
+    return cv2.resize((img >> 4).astype(np.float32), (640, 480), interpolation=cv2.INTER_AREA)
+
+
+@pytest.fixture(scope="module")
+def mica(shared_data):
+    return {b: _mica(shared_data, b) for b in (2, 4, 5)}
+
+
+@pytest.mark.parametrize("band", [2, 5])
+def test_micasense_ecc_improves_mi(mica, band):
+    master, slave = mica[4], mica[band]
+    start = np.eye(3)
+    mi0 = mutual_information(master, Transform.homography(start, master.shape).warp(slave))
+    out = register_ecc(master, slave, start)
+    mi = mutual_information(master, out.transform.warp(slave))
+    verdict = homography_plausibility(out.transform.H, start, (640, 480), PQ)
+    assert verdict.ok, verdict.reason
+    # measured at full size: NMI 1.035 -> 1.102 (green), 1.040 -> 1.171 (red edge)
+    assert mi > mi0 + 0.02, (mi0, mi)
+    # the lens offsets are ~8 px at full size (upstream alignment): a few px here
+    assert 1.0 < np.hypot(*out.transform.H[:2, 2]) < 30.0
+
+
+def test_micasense_bspline_improves_mi(mica):
+    master, slave = mica[4], mica[2]
+    start = np.eye(3)
+    mi0 = mutual_information(master, Transform.homography(start, master.shape).warp(slave))
+    out = register_bspline(master, slave, start, BsplineParams(grid_schedule_px=[64, 32, 16]))
+    mi = mutual_information(master, out.transform.warp(slave))
+    verdict = field_plausibility(out.metrics, PQ)
+    assert verdict.ok, verdict.reason
+    assert out.metrics["fold_fraction"] == 0.0
+    assert mi > mi0 + 0.02, (mi0, mi)
+
+
+@pytest.fixture(scope="module")
+def plantcv(shared_data):
+    d = shared_data / "plantcv_vis_nir"
+    nir = cv2.imread(str(d / "NIR_SV_0_z1_h1_g0_e65_117779.jpg"), cv2.IMREAD_GRAYSCALE)
+    vis = cv2.imread(str(d / "VIS_SV_0_z1_h1_g0_e82_117770.jpg"), cv2.IMREAD_COLOR)
+    assert nir.shape == (254, 320) and vis.shape == (2056, 2454, 3)
+    # start: VIS -> NIR similarity read off the cabinet posts (scale 0.10, shift 35, 50 px)
+    start = np.array([[0.10, 0.0, 35.0], [0.0, 0.10, 50.0], [0.0, 0.0, 1.0]])
+    return nir.astype(np.float32), cv2.cvtColor(vis, cv2.COLOR_BGR2RGB).astype(np.float32), start
+
+
+def test_plantcv_vis_nir_ecc_and_bspline(plantcv):
+    nir, vis, start = plantcv
+    mi0 = mutual_information(nir, Transform.homography(start, nir.shape).warp(vis))
+    ecc = register_ecc(nir, vis, start)
+    mi_ecc = mutual_information(nir, ecc.transform.warp(vis))
+    v = homography_plausibility(ecc.transform.H, start, (vis.shape[1], vis.shape[0]), PQ)
+    assert v.ok, v.reason
+    # measured: NMI 1.186 (start) -> 1.212 (ECC) -> 1.246 (B-spline)
+    assert mi_ecc > mi0 + 0.01, (mi0, mi_ecc)
+    bs = register_bspline(nir, vis, start, BsplineParams(grid_schedule_px=[64, 32, 16]))
+    mi_bs = mutual_information(nir, bs.transform.warp(vis))
+    assert field_plausibility(bs.metrics, PQ).ok
+    assert mi_bs > mi0 + 0.02, (mi0, mi_bs)
