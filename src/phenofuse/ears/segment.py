@@ -1,0 +1,271 @@
+"""Class-agnostic ear masks inside detected boxes, and the rejection of masks that are not ears.
+
+The thesis used DeepMAC (no training) and saw it sometimes pick a leaf instead of the ear in
+a box (Fig. 20), asking for "criteria to exclude the wrong bounding box segmentations". Here
+each box is segmented on its own by
+
+- ``grabcut``: ``cv2.grabCut`` initialised with the box as probable foreground and a margin
+  around it (inside the box's tile) as sure background, so the colour models are learnt from
+  the ear and its surroundings; boxes without surroundings (an image-filling box) fall back
+  to Otsu;
+- ``otsu``: an Otsu threshold on one channel over the box pixels, the ear being the side
+  that holds the box centre;
+
+then the largest connected part is kept and its holes filled. A mask is rejected when it
+
+- fills less than ``min_fill`` or more than ``max_fill`` of the box (a speck; or the whole
+  box, no contrast),
+- is thin: the minor axis of its equivalent ellipse is below ``min_thickness`` x the shorter
+  box side (a leaf strip crossing the box),
+- covers more than ``max_border_fraction`` of the box perimeter (it runs out of the box on
+  every side: background, not an object the box was drawn around),
+- has its centroid farther than ``max_centroid_offset`` x the half-diagonal from the box
+  centre (it picked something beside the ear).
+
+A rejected box keeps its detection (it still counts) but adds no ear pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from phenofuse.ears.params import EarParams
+
+__all__ = [
+    "BoxMask",
+    "MaskQuality",
+    "box_pixels",
+    "mask_quality",
+    "otsu_channel",
+    "rejection_reason",
+    "segment_box",
+    "segment_boxes",
+]
+
+
+@dataclass(frozen=True)
+class MaskQuality:
+    """Shape measures of one box's mask (see the module docstring).
+
+    Attributes
+    ----------
+    fill : float
+        Mask pixels / box pixels.
+    thickness : float
+        Minor axis of the mask's equivalent ellipse / shorter box side.
+    border_fraction : float
+        Share of the box perimeter pixels that are mask.
+    centroid_offset : float
+        Distance from the mask centroid to the box centre / half-diagonal of the box.
+    """
+
+    fill: float
+    thickness: float
+    border_fraction: float
+    centroid_offset: float
+
+
+@dataclass(frozen=True)
+class BoxMask:
+    """The mask of one box.
+
+    Attributes
+    ----------
+    x0, y0 : int
+        Image pixel of ``mask[0, 0]``.
+    mask : numpy.ndarray
+        bool h x w, the box's integer pixel extent.
+    quality : MaskQuality
+    reason : str
+        ``""`` when accepted, else why it was rejected (``fill_low``, ``fill_high``,
+        ``thin``, ``border``, ``off_centre``, ``empty``).
+    """
+
+    x0: int
+    y0: int
+    mask: np.ndarray
+    quality: MaskQuality
+    reason: str
+
+    @property
+    def accepted(self) -> bool:
+        """Whether the mask is kept as an ear."""
+        return self.reason == ""
+
+
+def box_pixels(
+    box: np.ndarray, region: tuple[int, int, int, int] | None = None
+) -> tuple[int, int, int, int]:
+    """Integer pixel extent ``(x0, y0, x1, y1)`` (end exclusive) of a box, inside ``region``.
+
+    Pixels whose centre lies in the box belong to it (at least one pixel per axis).
+    """
+    x0, y0, x1, y1 = (float(v) for v in box[:4])
+    px0, py0 = int(np.floor(x0 + 0.5)), int(np.floor(y0 + 0.5))
+    px1, py1 = int(np.floor(x1 + 0.5)), int(np.floor(y1 + 0.5))
+    px1, py1 = max(px1, px0 + 1), max(py1, py0 + 1)
+    if region is not None:
+        rx0, ry0, rx1, ry1 = region
+        px0, py0 = min(max(px0, rx0), rx1 - 1), min(max(py0, ry0), ry1 - 1)
+        px1, py1 = max(min(px1, rx1), px0 + 1), max(min(py1, ry1), py0 + 1)
+    return px0, py0, px1, py1
+
+
+def otsu_channel(rgb: np.ndarray, channel: str) -> np.ndarray:
+    """One uint8 channel of an RGB uint8 image for the Otsu segmentation.
+
+    ``lab_l`` / ``lab_b``: CIELAB lightness / yellowness (OpenCV 8-bit scaling); ``gray``:
+    luma; ``exg_inv``: ``-(2g - r - b)`` mapped linearly from [-510, 510] to [0, 255] (high
+    where the pixel is less green than grey).
+    """
+    if channel in ("lab_l", "lab_b"):
+        lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB)
+        return np.ascontiguousarray(lab[..., 0 if channel == "lab_l" else 2])
+    if channel == "gray":
+        return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    if channel == "exg_inv":
+        f = rgb.astype(np.int32)
+        exg = 2 * f[..., 1] - f[..., 0] - f[..., 2]
+        return np.round((510 - exg) * (255.0 / 1020.0)).astype(np.uint8)
+    raise ValueError(f"unknown channel {channel!r}")
+
+
+def _largest_component(mask: np.ndarray, connectivity: int) -> np.ndarray:
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(
+        mask.astype(np.uint8), connectivity=8 if connectivity == 2 else 4
+    )
+    if n <= 2:
+        return mask
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return lab == k
+
+
+def mask_quality(mask: np.ndarray) -> MaskQuality:
+    """Shape measures of a mask cropped to its box (``mask`` is the box's pixel extent)."""
+    h, w = mask.shape
+    area = int(mask.sum())
+    if area == 0:
+        return MaskQuality(0.0, 0.0, 0.0, float("inf"))
+    ys, xs = np.nonzero(mask)
+    cx, cy = xs.mean(), ys.mean()
+    # Equivalent ellipse (same second moments; a pixel is a unit square: +1/12 variance).
+    cov = np.cov(np.vstack([xs, ys]), bias=True) + np.eye(2) / 12.0
+    minor = 4.0 * np.sqrt(max(float(np.linalg.eigvalsh(cov)[0]), 0.0))
+    ring = np.ones((h, w), bool)
+    if h > 2 and w > 2:
+        ring[1:-1, 1:-1] = False
+    half_diag = 0.5 * np.hypot(w, h)
+    offset = np.hypot(cx - (w - 1) / 2.0, cy - (h - 1) / 2.0) / half_diag
+    return MaskQuality(
+        fill=area / (h * w),
+        thickness=float(minor / min(h, w)),
+        border_fraction=float(mask[ring].mean()),
+        centroid_offset=float(offset),
+    )
+
+
+def rejection_reason(q: MaskQuality, params: EarParams) -> str:
+    """Why a mask with quality ``q`` is not an ear (``""`` when it is accepted)."""
+    if q.fill == 0:
+        return "empty"
+    if q.fill < params.min_fill:
+        return "fill_low"
+    if q.fill > params.max_fill:
+        return "fill_high"
+    if q.thickness < params.min_thickness:
+        return "thin"
+    if q.border_fraction > params.max_border_fraction:
+        return "border"
+    if q.centroid_offset > params.max_centroid_offset:
+        return "off_centre"
+    return ""
+
+
+def _otsu_in_box(channel: np.ndarray, inner: tuple[int, int, int, int]) -> np.ndarray:
+    bx0, by0, bx1, by1 = inner
+    vals = channel[by0:by1, bx0:bx1]
+    if vals.size < 2 or int(vals.max()) == int(vals.min()):
+        return np.ones(vals.shape, bool)
+    t, _ = cv2.threshold(vals.reshape(-1, 1), 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    above = vals > t
+    h, w = vals.shape
+    centre = above[h // 3 : max(h // 3 + 1, 2 * h // 3), w // 3 : max(w // 3 + 1, 2 * w // 3)]
+    return above if centre.mean() >= 0.5 else ~above
+
+
+def segment_box(
+    rgb: np.ndarray,
+    box: np.ndarray,
+    params: EarParams,
+    region: tuple[int, int, int, int] | None = None,
+) -> BoxMask:
+    """Mask of the ear inside one box.
+
+    Parameters
+    ----------
+    rgb : numpy.ndarray
+        uint8 H x W x 3 RGB image.
+    box : numpy.ndarray
+        ``x0, y0, x1, y1[, score]`` in image pixels.
+    params : EarParams
+        ``segment_method``, ``segment_channel``, ``grabcut_iterations``, ``grabcut_margin``,
+        ``keep_largest_component``, ``connectivity`` and the rejection thresholds.
+    region : tuple of int, optional
+        ``(x0, y0, x1, y1)`` the mask and its context must stay in (the box's tile); the
+        whole image when None.
+
+    Returns
+    -------
+    BoxMask
+    """
+    h_img, w_img = rgb.shape[:2]
+    if region is None:
+        region = (0, 0, w_img, h_img)
+    bx0, by0, bx1, by1 = box_pixels(box, region)
+    bw, bh = bx1 - bx0, by1 - by0
+    mx = int(np.ceil(params.grabcut_margin * bw))
+    my = int(np.ceil(params.grabcut_margin * bh))
+    cx0, cy0 = max(region[0], bx0 - mx), max(region[1], by0 - my)
+    cx1, cy1 = min(region[2], bx1 + mx), min(region[3], by1 + my)
+    crop = np.ascontiguousarray(rgb[cy0:cy1, cx0:cx1])
+    inner = (bx0 - cx0, by0 - cy0, bx1 - cx0, by1 - cy0)
+    n_context = crop.shape[0] * crop.shape[1] - bw * bh
+    use_grabcut = params.segment_method == "grabcut" and n_context >= 16 and bw >= 2 and bh >= 2
+    if use_grabcut:
+        gc = np.full(crop.shape[:2], cv2.GC_BGD, np.uint8)
+        gc[inner[1] : inner[3], inner[0] : inner[2]] = cv2.GC_PR_FGD
+        bgd = np.zeros((1, 65), np.float64)
+        fgd = np.zeros((1, 65), np.float64)
+        try:
+            cv2.grabCut(crop, gc, None, bgd, fgd, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
+            full = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+            mask = full[inner[1] : inner[3], inner[0] : inner[2]]
+        except cv2.error:  # degenerate colour statistics (e.g. a flat crop)
+            use_grabcut = False
+    if not use_grabcut:
+        mask = _otsu_in_box(otsu_channel(crop, params.segment_channel), inner)
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if mask.any():
+        if params.keep_largest_component:
+            mask = _largest_component(mask, params.connectivity)
+        mask = ndimage.binary_fill_holes(mask)
+    q = mask_quality(mask)
+    return BoxMask(bx0, by0, mask, q, rejection_reason(q, params))
+
+
+def segment_boxes(
+    rgb: np.ndarray,
+    boxes: np.ndarray,
+    params: EarParams,
+    regions: list[tuple[int, int, int, int]] | None = None,
+) -> list[BoxMask]:
+    """:func:`segment_box` for every row of ``boxes`` (``regions[i]`` for box ``i``)."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
+    return [
+        segment_box(rgb, b, params, None if regions is None else regions[i])
+        for i, b in enumerate(boxes)
+    ]
