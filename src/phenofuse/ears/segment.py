@@ -18,7 +18,8 @@ then the largest connected part is kept and its holes filled. A mask is rejected
 - is thin: the minor axis of its equivalent ellipse is below ``min_thickness`` x the shorter
   box side (a leaf strip crossing the box),
 - covers more than ``max_border_fraction`` of the box perimeter (it runs out of the box on
-  every side: background, not an object the box was drawn around),
+  every side: background, not an object the box was drawn around); box sides on a tile
+  junction or the image edge do not count, the ear being cut there,
 - has its centroid farther than ``max_centroid_offset`` x the half-diagonal from the box
   centre (it picked something beside the ear).
 
@@ -144,8 +145,19 @@ def _largest_component(mask: np.ndarray, connectivity: int) -> np.ndarray:
     return lab == k
 
 
-def mask_quality(mask: np.ndarray) -> MaskQuality:
-    """Shape measures of a mask cropped to its box (``mask`` is the box's pixel extent)."""
+def mask_quality(
+    mask: np.ndarray, cut_sides: tuple[bool, bool, bool, bool] = (False,) * 4
+) -> MaskQuality:
+    """Shape measures of a mask cropped to its box (``mask`` is the box's pixel extent).
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        bool h x w mask over the box's pixels.
+    cut_sides : tuple of bool
+        Left, top, right, bottom box sides lying on a tile junction or the image edge: the
+        ear is cut there, so mask pixels on them do not count in ``border_fraction``.
+    """
     h, w = mask.shape
     area = int(mask.sum())
     if area == 0:
@@ -155,15 +167,22 @@ def mask_quality(mask: np.ndarray) -> MaskQuality:
     # Equivalent ellipse (same second moments; a pixel is a unit square: +1/12 variance).
     cov = np.cov(np.vstack([xs, ys]), bias=True) + np.eye(2) / 12.0
     minor = 4.0 * np.sqrt(max(float(np.linalg.eigvalsh(cov)[0]), 0.0))
-    ring = np.ones((h, w), bool)
-    if h > 2 and w > 2:
-        ring[1:-1, 1:-1] = False
+    ring = np.zeros((h, w), bool)
+    left, top, right, bottom = cut_sides
+    if not left:
+        ring[:, 0] = True
+    if not top:
+        ring[0, :] = True
+    if not right:
+        ring[:, -1] = True
+    if not bottom:
+        ring[-1, :] = True
     half_diag = 0.5 * np.hypot(w, h)
     offset = np.hypot(cx - (w - 1) / 2.0, cy - (h - 1) / 2.0) / half_diag
     return MaskQuality(
         fill=area / (h * w),
         thickness=float(minor / min(h, w)),
-        border_fraction=float(mask[ring].mean()),
+        border_fraction=float(mask[ring].mean()) if ring.any() else 0.0,
         centroid_offset=float(offset),
     )
 
@@ -253,7 +272,8 @@ def segment_box(
         if params.keep_largest_component:
             mask = _largest_component(mask, params.connectivity)
         mask = ndimage.binary_fill_holes(mask)
-    q = mask_quality(mask)
+    cut = (bx0 <= region[0], by0 <= region[1], bx1 >= region[2], by1 >= region[3])
+    q = mask_quality(mask, cut)
     return BoxMask(bx0, by0, mask, q, rejection_reason(q, params))
 
 
