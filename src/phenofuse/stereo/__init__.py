@@ -1,0 +1,46 @@
+"""Stereo depth, height and 3-D descriptors of the RGB pair (SPEC §2, thesis Ch. IV).
+
+Public API: :func:`stereo_capture` (one capture, what the pipeline step calls),
+:func:`rectify_pair`, :func:`compute_disparity`, :func:`depth_from_disparity`,
+:func:`left_points`, :func:`height_map`, :func:`height_traits`, :func:`leaf_angles`,
+:class:`StereoParams`, :class:`StereoInputError`.
+
+Names are imported lazily: :mod:`phenofuse.config` imports :mod:`phenofuse.stereo.params`
+while it is itself being imported, so this package must not import the geometry (which
+imports the configuration) at import time.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "StereoResult": "capture",
+    "stereo_capture": "capture",
+    "depth_from_disparity": "depth",
+    "estimate_ground_distance": "depth",
+    "height_map": "depth",
+    "left_points": "depth",
+    "LeafAngles": "descriptors",
+    "height_traits": "descriptors",
+    "leaf_angles": "descriptors",
+    "DisparityResult": "disparity",
+    "bad_pixel_rate": "disparity",
+    "compute_disparity": "disparity",
+    "to_8bit_pair": "disparity",
+    "yun_fill": "disparity",
+    "StereoInputError": "errors",
+    "StereoParams": "params",
+    "Rectification": "rectify",
+    "rectify_pair": "rectify",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        module = importlib.import_module(f"phenofuse.stereo.{_EXPORTS[name]}")
+        return getattr(module, name)
+    raise AttributeError(f"module 'phenofuse.stereo' has no attribute {name!r}")

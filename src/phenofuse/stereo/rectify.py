@@ -197,7 +197,7 @@ def rectify_pair(
 
 
 _CACHE: dict[tuple, Rectification] = {}
-_CACHE_SIZE = 4
+_CACHE_SIZE = 2
 
 
 def _rectify(left_cam: PinholeCamera, right_cam: PinholeCamera, alpha: float) -> Rectification:
