@@ -30,20 +30,20 @@ def test_capture_knows_its_sensors_and_loads_lazily(campaign):
     with pytest.raises(InputError) as exc:
         cap.image("thermal")
     assert exc.value.reason == "absent:thermal"
-    assert cap.exposure("ms800") == pytest.approx(0.002)
+    assert cap.exposure("ms800") == pytest.approx(0.0088)
     ils = cap.ils()
     assert ils.range_nm == (350, 1000) and ils.values.shape == ils.wavelength_nm.shape
 
 
 def test_sun_position_at_the_site(campaign):
-    # Gembloux (50.55 N, 4.75 E), 4 May 2021, 09:00 UTC. By hand: declination +15.9°, solar
-    # time 09:22 (longitude +19 min, equation of time +3 min), hour angle -39.5°, so
-    # cos z = sin 50.55 sin 15.9 + cos 50.55 cos 15.9 cos 39.5 = 0.683: z = 46.9°, sun in the
-    # south-east (azimuth ~ 122°).
+    # Gembloux (50.55 N, 4.75 E), 4 May 2021, 11:20 UTC. By hand: declination +15.9°, solar
+    # time 11:42 (longitude +19 min, equation of time +3 min), hour angle -4.5°, so
+    # cos z = sin 50.55 sin 15.9 + cos 50.55 cos 15.9 cos 4.5 = 0.821: z = 34.8°, sun a little
+    # east of south.
     sun = campaign.captures[0].sun
-    assert sun.zenith_deg == pytest.approx(46.9, abs=0.5)
+    assert sun.zenith_deg == pytest.approx(34.8, abs=0.5)
     assert sun.elevation_deg == pytest.approx(90 - sun.zenith_deg)
-    assert 110 < sun.azimuth_deg < 135
+    assert 160 < sun.azimuth_deg < 180
 
 
 def test_capture_pickles_without_pixels(campaign):

@@ -101,7 +101,7 @@ def test_image_size_vs_rig(campaign):
 
 
 def test_naive_time(campaign):
-    _edit(campaign.parent / "captures.csv", "2021-05-04T11:02:00+02:00", "2021-05-04T11:02:00")
+    _edit(campaign.parent / "captures.csv", "2021-05-04T13:22:00+02:00", "2021-05-04T13:22:00")
     _one(campaign, "captures.csv", "line 3, column 'time'", "no UTC offset")
 
 
@@ -116,7 +116,7 @@ def test_missing_image_file(campaign):
 
 
 def test_exposure_in_milliseconds(campaign):
-    _edit(campaign.parent / "captures.csv", ",0.002,", ",2.0e1,")
+    _edit(campaign.parent / "captures.csv", ",0.0088,", ",2.0e1,")
     _one(campaign, "captures.csv", "line 2, column 'exposure_ms800'", "seconds")
 
 

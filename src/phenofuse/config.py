@@ -490,6 +490,10 @@ class CampaignConfig(Section):
     plant: PlantMaskParams = field(
         default_factory=PlantMaskParams, description="Plant / background mask"
     )
+    stereo: StereoParams = field(
+        default_factory=lambda: StereoParams(),
+        description="Stereo depth, height and 3-D traits",
+    )
     radiometry: RadiometryParams = field(
         default_factory=lambda: RadiometryParams(),
         description="Digital numbers to reflectance (BRF)",
@@ -583,5 +587,6 @@ def _is_mapping(annotation: Any) -> bool:
 # here); they are composed into the campaign configuration once everything above exists.
 from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
 from phenofuse.segment.params import OrganParams  # noqa: E402
+from phenofuse.stereo.params import StereoParams  # noqa: E402
 
 CampaignConfig.model_rebuild()

@@ -85,13 +85,24 @@ def render_nir(mask: np.ndarray, rng: np.random.Generator, bit_depth: int = 10) 
     return np.clip(np.where(mask, leaf, soil), 0, full).astype(np.uint16)
 
 
-def render_rgb(mask: np.ndarray, rng: np.random.Generator, bit_depth: int = 12) -> np.ndarray:
-    """RGB DN: brown soil, green leaves (uint16, H x W x 3)."""
+def render_rgb(
+    mask: np.ndarray,
+    rng: np.random.Generator,
+    bit_depth: int = 12,
+    texture: np.ndarray | None = None,
+) -> np.ndarray:
+    """RGB DN: brown soil, green leaves (uint16, H x W x 3).
+
+    ``texture`` (H x W, ~unit variance) is a scene texture shared by the two cameras of the
+    stereo pair; independent sensor noise is added on top.
+    """
     full = 2**bit_depth - 1
     soil = np.array([0.35, 0.27, 0.20]) * full
     leaf = np.array([0.12, 0.30, 0.08]) * full
     base = np.where(mask[..., None], leaf, soil)
-    noise = 0.02 * full * rng.standard_normal(base.shape)
+    if texture is not None:
+        base = base * (1 + 0.15 * texture[..., None])
+    noise = 0.01 * full * rng.standard_normal(base.shape)
     return np.clip(base + noise, 0, full).astype(np.uint16)
 
 
@@ -136,6 +147,11 @@ def tiny_campaign(
     m = rig["cameras"]["ms800"]
     m.update(fx=227.25 * scale, fy=227.25 * scale, cx=w / 2, cy=h / 2)
     (out / "rig.toml").write_text(tomli_w.dumps(rig))
+    # a flat scene ~1.6 m below: the right camera (baseline 50 mm) sees it shifted by the
+    # disparity b f / z, rounded to whole pixels; the ground distance is the exact b f / d
+    f_rgb = (w / 2) / np.tan(np.radians(44.3 / 2))
+    shift = int(round(0.05 * f_rgb / 1.6))
+    ground_m = round(0.05 * f_rgb / shift, 4)
     (out / "campaign.toml").write_text(
         tomli_w.dumps(
             {
@@ -151,6 +167,12 @@ def tiny_campaign(
                     "captures": "captures.csv",
                     "plots": "plots.csv",
                     "output": "results",
+                },
+                # small images: match at full resolution over a narrow disparity range
+                "stereo": {
+                    "binning": 1,
+                    "num_disparities": 32,
+                    "camera_ground_distance_m": ground_m,
                 },
             }
         )
@@ -178,10 +200,17 @@ def tiny_campaign(
     truth = ["capture_id,plant_ratio"]
     for i in range(n_captures):
         cid = f"C{i + 1:03d}"
-        mask = synthetic_scene((h, w), rng.uniform(0.2, 0.6), rng)
+        wide = synthetic_scene((h, w + shift), rng.uniform(0.2, 0.6), rng)
+        mask = wide[:, :w]
+        texture = rng.standard_normal((h, w + shift))
         write_tiff(out / "images" / f"{cid}_ms800.tif", render_nir(mask, rng))
-        write_tiff(out / "images" / f"{cid}_rgb_left.tif", render_rgb(mask, rng))
-        write_tiff(out / "images" / f"{cid}_rgb_right.tif", render_rgb(mask, rng))
+        write_tiff(
+            out / "images" / f"{cid}_rgb_left.tif", render_rgb(mask, rng, texture=texture[:, :w])
+        )
+        write_tiff(
+            out / "images" / f"{cid}_rgb_right.tif",
+            render_rgb(wide[:, shift:], rng, texture=texture[:, shift:]),
+        )
         write_tiff(out / "truth" / f"{cid}_plant.tif", mask.astype(np.uint8))
         t = (start + timedelta(minutes=2 * i)).isoformat()
         rows.append(

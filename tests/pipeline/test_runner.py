@@ -53,8 +53,9 @@ def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
     caps = con.execute("SELECT capture_id, status, qc FROM captures ORDER BY 1").df()
     assert len(caps) == 10
     status = dict(zip(caps.capture_id, caps.status, strict=True))
-    # no master image: BRF and per-organ traits cannot be made, the rest is: "partial"
-    assert status.pop("C003") == status.pop("C007") == "partial"
+    # no master image: no BRF, no per-organ traits; no left image: no stereo. The rest is
+    # made: "partial"
+    assert status.pop("C003") == status.pop("C005") == status.pop("C007") == "partial"
     assert set(status.values()) == {"ok"}, status
     input_flags = {
         cid: {r for r in reasons.split(";") if r.startswith(("unreadable", "missing", "black"))}
@@ -65,7 +66,8 @@ def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
     assert input_flags.pop("C007") == {"black:ms800"}
     assert all(not f for f in input_flags.values()), input_flags
     qc = con.execute("SELECT * FROM qc WHERE capture_id = 'C003'").df()
-    assert "C003_ms800.tif" in qc.message.iloc[0]  # the message names the file
+    message = qc[qc.reason == "unreadable:ms800"].message.iloc[0]
+    assert "C003_ms800.tif" in message  # the message names the file
     traits = _traits(out)
     pr = traits[traits.trait == "plant_ratio"].set_index("capture_id")
     assert len(pr) == 10  # nothing lost: every capture degraded to what it still has
@@ -105,28 +107,31 @@ def test_a_capture_with_no_usable_sensor_fails_alone(campaign10):
 
 
 def test_rerun_uses_the_cache_and_force_recomputes(campaign10):
-    n_steps = 4  # plant, brf, organs, traits per capture
     first = run_campaign(campaign10, workers=1, progress=False)
-    assert first.step_counts == {"computed": 10 * n_steps}
+    n_steps = first.step_counts["computed"] // 10  # steps each capture runs
+    assert n_steps >= 4 and first.step_counts == {"computed": 10 * n_steps}
     again = run_campaign(campaign10, workers=1, progress=False)
     assert again.step_counts == {"cached": 10 * n_steps}
     pd.testing.assert_frame_equal(_traits(first.output_dir), _traits(again.output_dir))
     forced = run_campaign(campaign10, workers=1, progress=False, force=True, only=["plant"])
     # plant recomputed; the organs step uses its product: its key is unchanged (same inputs)
-    assert forced.step_counts == {"computed": 10, "cached": 30}
+    assert forced.step_counts == {"computed": 10, "cached": 10 * (n_steps - 1)}
     # a changed parameter invalidates the cache
     text = campaign10.read_text() + "\n[plant]\nexr_threshold = 0.02\n"
     campaign10.write_text(text)
     changed = run_campaign(campaign10, workers=1, progress=False)
     # exr_threshold feeds the plant step, hence organs (uses plant) and traits (needs organs)
-    assert changed.step_counts == {"computed": 30, "cached": 10}
+    assert changed.step_counts == {"computed": 30, "cached": 10 * (n_steps - 3)}
     # a changed input invalidates only its capture
     write_tiff(
         campaign10.parent / "images" / "C004_ms800.tif",
         np.full((128, 160), 300, np.uint16) + np.eye(128, 160, dtype=np.uint16) * 500,
     )
     one = run_campaign(campaign10, workers=1, progress=False)
-    assert one.step_counts == {"computed": n_steps, "cached": 9 * n_steps}
+    # ... and only the steps that read it (not stereo, which reads the RGB pair)
+    recomputed = {s for r in one.results for s in r.computed}
+    assert recomputed == {"plant", "brf", "organs", "traits"}
+    assert one.step_counts == {"computed": 4, "cached": 10 * n_steps - 4}
     with pytest.raises(KeyError, match="unknown step 'plnt'"):
         run_campaign(campaign10, workers=1, progress=False, only=["plnt"])
 
@@ -193,5 +198,5 @@ def test_local_pool_and_dask_give_the_same_table(tmp_path):
         dask = run_campaign(
             tmp_path / "b" / "campaign.toml", scheduler=cluster.scheduler_address, progress=False
         )
-    assert dask.step_counts == {"computed": 8 * 4}
+    assert dask.step_counts == local.step_counts
     pd.testing.assert_frame_equal(_traits(local.output_dir), _traits(dask.output_dir))

@@ -16,6 +16,7 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
+from phenofuse.geometry import rig_cameras
 from phenofuse.io.images import InputError
 from phenofuse.pipeline.framework import (
     Step,
@@ -40,6 +41,9 @@ from phenofuse.radiometry import (
 )
 from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.segment.plant import exr_plant_mask, nir_plant_mask
+from phenofuse.stereo.capture import stereo_capture
+from phenofuse.stereo.errors import StereoInputError
+from phenofuse.stereo.params import StereoParams
 from phenofuse.traits import INDICES, compute_index, organ_median
 
 
@@ -195,6 +199,70 @@ def _observation(o: dict) -> PanelObservation:
 
 
 # ------------------------------------------------------------------------------- steps
+#: Organ of each stereo trait in the trait table.
+_STEREO_ORGANS = {
+    "height_median": "plant",
+    "height_p75": "plant",
+    "height_p95": "plant",
+    "height_mean": "plant",
+    "plausible_height_pct": "plant",
+    "canopy_distance": "plant",
+    "leaf_angle_mean": "leaves",
+    "ear_top_height": "ears",
+}
+
+
+def stereo_step(ctx: StepContext) -> StepOutput:
+    """Depth, height and 3-D traits from the RGB pair (SPEC §2), in the left camera's grid.
+
+    Rasters go to ``<left>/depth.tif`` and ``<left>/height.tif``; when the capture has no
+    master camera the left camera is the reference frame and they are also written as
+    ``depth.tif`` / ``height.tif``.
+    """
+    p: StereoParams = ctx.params  # type: ignore[assignment]
+    rig, cap = ctx.rig, ctx.capture
+    left_name, right_name = rig.stereo.left, rig.stereo.right
+    left, right = ctx.image(left_name), ctx.image(right_name)
+    cams = rig_cameras(rig)
+    ear_key = f"{left_name}/ears"
+    ears = ctx.product(ear_key).astype(bool) if ctx.has_product(ear_key) else None
+    try:
+        res = stereo_capture(left, right, cams[left_name], cams[right_name], p, None, ears)
+    except StereoInputError as exc:
+        raise InputError(f"stereo_{exc.reason}", str(exc)) from exc
+    out = StepOutput()
+    out.qc.extend((q.split("->")[0] if "->" in q else q, q) for q in res.qc)
+    out.rasters[f"{left_name}/depth"] = res.depth
+    out.rasters[f"{left_name}/height"] = res.height
+    master = resolve_role("master", rig)
+    if master is None or not cap.has(master):
+        out.rasters["depth"] = res.depth
+        out.rasters["height"] = res.height
+        h, w = res.depth.shape
+        out.frame = {"reference": left_name, "crop": [0, 0, int(w), int(h)]}
+    method = (
+        f"sgbm(block={p.block_size or 'auto'},uniqueness={p.uniqueness_ratio},"
+        f"bin={p.binning},fill={p.fill},ground={res.ground_method},"
+        f"mask={res.plant_mask_source})"
+    )
+    for name, (value, unit) in res.traits.items():
+        out.traits.append(
+            TraitValue(_STEREO_ORGANS.get(name, "plant"), name, float(value), unit, method)
+        )
+    la = res.leaf_angles
+    out.meta = {
+        "ground_distance_m": res.ground_distance_m,
+        "ground_method": res.ground_method,
+        "plant_mask_source": res.plant_mask_source,
+        "canopy_distance_m": res.traits.get("canopy_distance", (float("nan"), "m"))[0],
+        "leaf_angle_histogram": {
+            "bin_edges_deg": la.bin_edges_deg.tolist(),
+            "fractions": la.fractions.tolist(),
+        },
+    }
+    return out
+
+
 def panel_step(ctx: StepContext) -> StepOutput:
     """Reference-target DN of a panel capture (SPEC §5), and the BRF it measures with its
     own ILS record: the inputs of the per-date correction and of the ILS-less captures."""
@@ -450,6 +518,17 @@ def traits_step(ctx: StepContext) -> StepOutput:
 
 #: The pipeline, in execution order.
 STEPS: tuple[Step, ...] = (
+    Step(
+        name="stereo",
+        func=stereo_step,
+        sensors=(("stereo_left", "stereo_right"),),
+        uses=("ears",),
+        section="stereo",
+        outputs=("<left>/depth", "<left>/height"),
+        version="1",
+        description="SGBM depth and height in the left RGB grid; height_*, leaf_angle_mean, "
+        "plausible_height_pct, canopy_distance, ear_top_height",
+    ),
     Step(
         name="plant",
         func=plant_step,
