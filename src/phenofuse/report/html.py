@@ -1,0 +1,371 @@
+"""Pure HTML rendering of the report: frames and small records in, strings out.
+
+Plain HTML + one inline style sheet + a tiny inline script that sorts tables when a
+column header is clicked; nothing is fetched from the network. Every text that comes from
+data is escaped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from html import escape
+
+import pandas as pd
+
+from phenofuse.report.figures import format_value, unit_label
+
+CSS = """
+:root { --fg:#1d232a; --muted:#5a6470; --line:#d8dde3; --bg:#ffffff; --alt:#f5f7f9;
+        --err:#b42318; --errbg:#fdecea; --warn:#8a5a00; --warnbg:#fff4d6; --ok:#1e7a3c; }
+* { box-sizing: border-box; }
+body { margin:0; color:var(--fg); background:var(--bg);
+       font:15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; }
+main { max-width:1240px; margin:0 auto; padding:20px 28px 60px; }
+h1 { font-size:26px; margin:4px 0 2px; }
+h2 { font-size:20px; margin:34px 0 8px; padding-bottom:4px; border-bottom:2px solid var(--line); }
+h3 { font-size:16px; margin:18px 0 6px; }
+p.lead { color:var(--muted); margin:0 0 12px; }
+.facts { display:grid; grid-template-columns:repeat(auto-fill,minmax(230px,1fr)); gap:6px 18px;
+         margin:12px 0; padding:12px 16px; background:var(--alt); border-radius:6px; }
+.facts div { display:flex; flex-direction:column; }
+.facts span.k { font-size:12px; text-transform:uppercase; letter-spacing:.04em;
+                color:var(--muted); }
+.facts span.v { font-weight:600; overflow-wrap:anywhere; }
+.counts { display:flex; gap:10px; flex-wrap:wrap; margin:10px 0; }
+.count { padding:6px 14px; border-radius:6px; border:1px solid var(--line); font-weight:600; }
+.count.ok { color:var(--ok); } .count.partial { color:var(--warn); background:var(--warnbg); }
+.count.failed { color:var(--err); background:var(--errbg); }
+.links a { margin-right:16px; }
+nav.toc { margin:10px 0 0; font-size:14px; } nav.toc a { margin-right:14px; }
+table { border-collapse:collapse; width:100%; margin:6px 0 14px; font-size:14px; }
+th, td { text-align:left; padding:5px 8px; border-bottom:1px solid var(--line);
+         vertical-align:top; }
+th { background:var(--alt); position:sticky; top:0; font-weight:600; white-space:nowrap; }
+table.sortable th { cursor:pointer; user-select:none; }
+table.sortable th:after { content:" \\2195"; color:#a0a8b0; font-size:11px; }
+tbody tr:nth-child(even) { background:#fafbfc; }
+td.num { text-align:right; font-variant-numeric:tabular-nums; white-space:nowrap; }
+td.msg { color:var(--muted); overflow-wrap:anywhere; max-width:520px; }
+code, td.code { font-family:ui-monospace, "DejaVu Sans Mono", monospace; font-size:13px; }
+.sev { display:inline-block; padding:1px 8px; border-radius:10px; font-size:12px; font-weight:600; }
+.sev.error { color:var(--err); background:var(--errbg); }
+.sev.warning { color:var(--warn); background:var(--warnbg); }
+.sev.ok { color:var(--ok); background:#e3f4e8; }
+.note { color:var(--muted); font-size:13px; }
+.variants { color:var(--muted); font-size:12px; cursor:help; border-bottom:1px dotted; }
+.figs { display:grid; grid-template-columns:repeat(auto-fill,minmax(560px,1fr)); gap:18px; }
+figure { margin:0; padding:8px; border:1px solid var(--line); border-radius:6px; background:#fff; }
+figure.wide { grid-column:1 / -1; }
+figure img { max-width:100%; height:auto; display:block; margin:0 auto; }
+figcaption { font-size:13px; color:var(--muted); margin-top:4px; }
+.gallery .cap { display:grid; grid-template-columns:330px 1fr; gap:14px; padding:12px 0;
+                border-bottom:1px solid var(--line); }
+.gallery .meta { font-size:13px; } .gallery .meta b { font-size:15px; }
+.gallery .thumbs { display:flex; gap:8px; flex-wrap:wrap; }
+.gallery figure { padding:2px; border:none; width:204px; }
+.gallery figure img { width:200px; image-rendering:auto; }
+.legend span { display:inline-block; width:12px; height:12px; border:1px solid #777;
+               vertical-align:middle; margin:0 4px 0 10px; }
+ul.reasons { margin:6px 0 0; padding:0; list-style:none; font-size:12px; }
+ul.reasons li { margin:2px 0; overflow-wrap:anywhere; }
+"""
+
+SORT_JS = """
+document.querySelectorAll('table.sortable').forEach(function (table) {
+  table.querySelectorAll('th').forEach(function (th, col) {
+    th.addEventListener('click', function () {
+      var body = table.tBodies[0], rows = Array.from(body.rows);
+      var dir = th.dataset.dir === 'asc' ? -1 : 1; th.dataset.dir = dir === 1 ? 'asc' : 'desc';
+      function key(r) {
+        var c = r.cells[col];
+        return c.dataset.sort !== undefined ? c.dataset.sort : c.textContent.trim();
+      }
+      rows.sort(function (a, b) {
+        var x = key(a), y = key(b), nx = parseFloat(x), ny = parseFloat(y);
+        if (!isNaN(nx) && !isNaN(ny)) { return dir * (nx - ny); }
+        return dir * x.localeCompare(y);
+      });
+      rows.forEach(function (r) { body.appendChild(r); });
+    });
+  });
+});
+"""
+
+
+@dataclass
+class Header:
+    """Facts shown at the top of the report."""
+
+    campaign: str
+    description: str
+    run_id: str
+    date: str
+    version: str
+    run_version: str
+    duration: str
+    executor: str
+    run_status: str
+    counts: dict[str, int]
+    n_rejected: int
+    links: dict[str, str | None]  # label -> relative href, None when the file is missing
+    config_path: str = ""
+
+
+@dataclass
+class Thumb:
+    """One thumbnail image of a capture."""
+
+    src: str
+    alt: str
+    caption: str
+
+
+@dataclass
+class GalleryRow:
+    """One capture of the gallery."""
+
+    capture_id: str
+    plot_id: str
+    treatment: str
+    time: str
+    status: str
+    reasons: list[tuple[str, str, str]]  # (severity, step, reason)
+    thumbs: list[Thumb] = field(default_factory=list)
+
+
+@dataclass
+class FigureEntry:
+    """One per-treatment figure on the page."""
+
+    src: str
+    alt: str
+    caption: str
+    wide: bool = False
+
+
+def _e(x) -> str:
+    return escape("" if x is None or (isinstance(x, float) and pd.isna(x)) else str(x))
+
+
+def _sev(severity: str) -> str:
+    return f'<span class="sev {_e(severity)}">{_e(severity)}</span>'
+
+
+def _num(x: float, digits: int = 3) -> str:
+    sort = "" if x is None or pd.isna(x) else f' data-sort="{float(x):.10g}"'
+    return f'<td class="num"{sort}>{format_value(x, digits)}</td>'
+
+
+def render_header(h: Header) -> str:
+    """Title block: campaign, run facts, capture counts and links to the result files."""
+    c = h.counts
+    facts = [
+        ("Run id", h.run_id),
+        ("Run date", h.date),
+        ("Run status", h.run_status),
+        ("Duration", h.duration),
+        ("Executor", h.executor),
+        (
+            "phenofuse",
+            h.version if h.version == h.run_version else f"{h.run_version} (report {h.version})",
+        ),
+    ]
+    if h.config_path:
+        facts.append(("Configuration", h.config_path))
+    fact_html = "".join(
+        f'<div><span class="k">{_e(k)}</span><span class="v">{_e(v)}</span></div>' for k, v in facts
+    )
+    total = sum(c.values())
+    counts = [
+        f'<span class="count">{total} captures</span>',
+        f'<span class="count ok">{c.get("ok", 0)} ok</span>',
+        f'<span class="count partial">{c.get("partial", 0)} partial</span>',
+        f'<span class="count failed">{c.get("failed", 0)} failed</span>',
+    ]
+    if c.get("nothing_to_do"):
+        counts.append(f'<span class="count">{c["nothing_to_do"]} with nothing to do</span>')
+    if h.n_rejected:
+        counts.append(f'<span class="count failed">{h.n_rejected} manifest rows rejected</span>')
+    links = []
+    for label, href in h.links.items():
+        if href is None:
+            links.append(f'<span class="note">{_e(label)} (not written)</span>')
+        else:
+            links.append(f'<a href="{_e(href)}">{_e(label)}</a>')
+    desc = f'<p class="lead">{_e(h.description)}</p>' if h.description else ""
+    return (
+        f"<header><h1>{_e(h.campaign)} — phenofuse report</h1>{desc}"
+        f'<div class="facts">{fact_html}</div>'
+        f'<div class="counts" id="counts">{"".join(counts)}</div>'
+        f'<p class="links" id="links">Results: {"".join(links)}</p>'
+        '<nav class="toc"><a href="#qc">What was skipped and why</a>'
+        '<a href="#traits">Traits overview</a><a href="#treatments">Per treatment and date</a>'
+        '<a href="#gallery">Capture gallery</a></nav></header>'
+    )
+
+
+def render_qc(summary: pd.DataFrame, problems: pd.DataFrame) -> str:
+    """Section 2: the qc reasons (errors first) and the failed / partial captures."""
+    parts = ['<section id="qc"><h2>What was skipped and why</h2>']
+    if summary.empty:
+        parts.append(
+            "<p>No quality-control problem was recorded: every step of every capture ran.</p>"
+        )
+    else:
+        n_err = int((summary["severity"] == "error").sum())
+        errors = f"{n_err} error{'s' if n_err != 1 else ''}"
+        parts.append(
+            f'<p class="lead">{len(summary)} distinct reasons ({errors}). An error means a '
+            "step produced nothing for that capture; a warning means the value was computed but "
+            "deserves a look (its traits carry the reason in their <code>qc</code> column).</p>"
+        )
+        rows = "".join(
+            "<tr>"
+            f'<td data-sort="{0 if r.severity == "error" else 1}">{_sev(r.severity)}</td>'
+            f'<td class="code">{_e(r.reason)}</td><td>{_e(r.step)}</td>'
+            f'<td class="num" data-sort="{int(r.n_captures)}">{int(r.n_captures)}</td>'
+            f'<td>{_e(r.example_capture)}</td><td class="msg">{_e(r.example_message)}</td>'
+            "</tr>"
+            for r in summary.itertuples(index=False)
+        )
+        parts.append(
+            '<table class="sortable" id="qc-reasons"><thead><tr><th>Severity</th><th>Reason</th>'
+            "<th>Step</th><th>Captures</th><th>Example capture</th><th>Example message</th>"
+            f"</tr></thead><tbody>{rows}</tbody></table>"
+        )
+    parts.append("<h3>Failed and partial captures</h3>")
+    if problems.empty:
+        parts.append("<p>None: every capture finished all the steps it could run.</p>")
+    else:
+        rows = "".join(
+            "<tr>"
+            f"<td><b>{_e(r.capture_id)}</b></td><td>{_e(r.plot_id)}</td><td>{_e(r.time)}</td>"
+            f'<td><span class="sev {"error" if r.status != "partial" else "warning"}">'
+            f"{_e(r.status)}</span></td>"
+            f'<td class="code">{_e(r.errors)}</td><td class="code">{_e(r.warnings)}</td></tr>'
+            for r in problems.itertuples(index=False)
+        )
+        parts.append(
+            '<table class="sortable" id="problem-captures"><thead><tr><th>Capture</th><th>Plot</th>'
+            "<th>Time (site)</th><th>Status</th><th>Errors</th><th>Warnings</th></tr></thead>"
+            f"<tbody>{rows}</tbody></table>"
+        )
+    parts.append("</section>")
+    return "".join(parts)
+
+
+def render_traits(overview: pd.DataFrame) -> str:
+    """Section 3: per trait and organ, count, median, IQR, unit and method."""
+    parts = ['<section id="traits"><h2>Traits overview</h2>']
+    if overview.empty:
+        parts.append("<p>No trait was recorded.</p></section>")
+        return "".join(parts)
+    parts.append(
+        '<p class="lead">Over all captures: <i>n</i> finite values (missing = NaN, flagged = '
+        "with a qc reason), median and quartiles. Click a column header to sort.</p>"
+    )
+    rows = []
+    for r in overview.itertuples(index=False):
+        variants = ""
+        if len(r.methods) > 1:
+            listed = "\n".join(r.methods[:12]) + ("\n…" if len(r.methods) > 12 else "")
+            variants = (
+                f' <span class="variants" title="{_e(listed)}">+{len(r.methods) - 1} '
+                f"variant{'s' if len(r.methods) > 2 else ''}</span>"
+            )
+        rows.append(
+            "<tr>"
+            f'<td class="code">{_e(r.trait)}</td><td>{_e(r.organ)}</td>'
+            f'<td class="num" data-sort="{r.n}">{r.n}</td>'
+            f'<td class="num" data-sort="{r.n_missing}">{r.n_missing}</td>'
+            f'<td class="num" data-sort="{r.n_flagged}">{r.n_flagged}</td>'
+            f"{_num(r.median)}{_num(r.q25)}{_num(r.q75)}{_num(r.iqr)}"
+            f"<td>{_e(unit_label(r.unit))}</td>"
+            f'<td class="code msg">{_e(r.method)}{variants}</td></tr>'
+        )
+    parts.append(
+        '<table class="sortable" id="trait-overview"><thead><tr><th>Trait</th><th>Organ</th>'
+        "<th>n</th><th>Missing</th><th>Flagged</th><th>Median</th><th>Q1 (25 %)</th>"
+        "<th>Q3 (75 %)</th><th>IQR</th><th>Unit</th><th>Method</th></tr></thead>"
+        f"<tbody>{''.join(rows)}</tbody></table></section>"
+    )
+    return "".join(parts)
+
+
+def render_treatments(figures: list[FigureEntry], note: str = "") -> str:
+    """Section 4: one figure per key trait."""
+    parts = ['<section id="treatments"><h2>Per treatment and date</h2>']
+    if note:
+        parts.append(f'<p class="note">{_e(note)}</p>')
+    if not figures:
+        parts.append("<p>No trait with a value to draw.</p></section>")
+        return "".join(parts)
+    parts.append(
+        '<p class="lead">Points: median over the captures of a treatment on a date (site '
+        "calendar day); bars: inter-quartile range over those captures; treatments are shifted "
+        'slightly sideways so their bars do not hide each other.</p><div class="figs">'
+    )
+    for f in figures:
+        cls = ' class="wide"' if f.wide else ""
+        parts.append(
+            f'<figure{cls}><img src="{_e(f.src)}" alt="{_e(f.alt)}" loading="eager">'
+            f"<figcaption>{_e(f.caption)}</figcaption></figure>"
+        )
+    parts.append("</div></section>")
+    return "".join(parts)
+
+
+def render_gallery(rows: list[GalleryRow], legend: str = "", n_total: int = 0) -> str:
+    """Section 5: a thumbnail row per capture with its id, plot, time and qc reasons."""
+    parts = ['<section id="gallery" class="gallery"><h2>Capture gallery</h2>']
+    if not rows:
+        parts.append("<p>No capture to show.</p></section>")
+        return "".join(parts)
+    parts.append(
+        f'<p class="lead">{len(rows)} of {n_total or len(rows)} captures (failed and partial '
+        "ones first, then captures spread over the campaign).</p>"
+    )
+    parts.append(
+        '<p class="legend note">Labels: <span style="background:rgb(125,96,66)"></span>soil / '
+        'background<span style="background:rgb(64,160,64)"></span>leaf'
+        '<span style="background:rgb(236,196,40)"></span>ear'
+        '<span style="background:rgb(70,120,220)"></span>no value (NaN) in BRF and height. '
+        f"{_e(legend)}</p>"
+    )
+    for r in rows:
+        reasons = "".join(
+            f"<li>{_sev(sev)} <code>{_e(reason)}</code> <span class='note'>({_e(step)})</span></li>"
+            for sev, step, reason in r.reasons
+        )
+        reasons_html = (
+            f'<ul class="reasons">{reasons}</ul>' if reasons else "<div>no qc reason</div>"
+        )
+        status_cls = {"ok": "ok", "partial": "warning"}.get(r.status, "error")
+        thumbs = (
+            "".join(
+                f'<figure><img src="{_e(t.src)}" alt="{_e(t.alt)}" loading="eager">'
+                f"<figcaption>{_e(t.caption)}</figcaption></figure>"
+                for t in r.thumbs
+            )
+            or '<p class="note">No raster was written for this capture.</p>'
+        )
+        parts.append(
+            f'<div class="cap" id="cap-{_e(r.capture_id)}"><div class="meta">'
+            f"<b>{_e(r.capture_id)}</b><br>plot {_e(r.plot_id)} · {_e(r.treatment)}<br>"
+            f'{_e(r.time)}<br><span class="sev {status_cls}">{_e(r.status)}</span>'
+            f'{reasons_html}</div><div class="thumbs">{thumbs}</div></div>'
+        )
+    parts.append("</section>")
+    return "".join(parts)
+
+
+def render_page(title: str, body_parts: list[str], generated: str = "") -> str:
+    """The complete HTML document."""
+    foot = f'<footer class="note"><p>{_e(generated)}</p></footer>' if generated else ""
+    return (
+        "<!DOCTYPE html>\n"
+        '<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
+        f"<title>{_e(title)}</title><style>{CSS}</style></head>"
+        f"<body><main>{''.join(body_parts)}{foot}</main><script>{SORT_JS}</script></body></html>\n"
+    )
