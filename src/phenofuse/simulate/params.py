@@ -195,7 +195,7 @@ class CalibrationParams(Section):
         default_factory=lambda: {"ms": 24.0, "rgb": 26.0},
         description="Square side of the multispectral and stereo boards (thesis)",
     )
-    chessboard_views: int = field(12, description="Chessboard images per camera", ge=3)
+    chessboard_views: int = field(12, description="Chessboard images per camera", ge=1)
     disk_distances_m: list[float] = Field(
         default_factory=lambda: [round(1.0 + 0.05 * i, 2) for i in range(25)],
         description="Distances of the heated-disk target (1.0-2.2 m every 0.05 m)",

@@ -225,13 +225,20 @@ def _leaf_material(scene: sc.Scene, face: np.ndarray, uv: np.ndarray, base_mat: 
     leaf = scene.face_object[face]
     s_, w_ = uv[:, 0], uv[:, 1]
     senescent = s_ > 1.0 - scene.leaf_senescent[leaf]
-    spots = scene.leaf_spots[leaf]  # (N, K, 4)
-    L = scene.leaf_length[leaf][:, None]
-    W = scene.leaf_width[leaf][:, None]
-    with np.errstate(invalid="ignore"):
-        da = (s_[:, None] - spots[..., 0]) * L / spots[..., 2]
-        db = (w_[:, None] - spots[..., 1]) * 0.5 * W / spots[..., 3]
-        lesion = np.nan_to_num(da**2 + db**2, nan=9.0).min(1) < 1.0
+    lesion = np.zeros(len(leaf), bool)
+    n_used = np.isfinite(scene.leaf_spots[..., 0]).sum(1)  # spots fill the first slots
+    sel = np.flatnonzero(n_used[leaf] > 0)
+    if sel.size:
+        k = int(n_used.max())
+        lf = leaf[sel]
+        spots = scene.leaf_spots[lf, :k]  # (n, k, 4)
+        L = scene.leaf_length[lf][:, None]
+        W = scene.leaf_width[lf][:, None]
+        with np.errstate(invalid="ignore"):
+            da = (s_[sel, None] - spots[..., 0]) * L / spots[..., 2]
+            db = (w_[sel, None] - spots[..., 1]) * 0.5 * W / spots[..., 3]
+            d2 = da**2 + db**2
+        lesion[sel] = np.any(d2 < 1.0, axis=1)  # NaN (unused slot) compares False
     mat = np.where(senescent, sc.M_SENESCENT, base_mat)
     mat = np.where(lesion, sc.M_LESION, mat)
     return mat, senescent | lesion
