@@ -246,16 +246,17 @@ def scalar_image(values: np.ndarray, vmin: float, vmax: float, cmap: str = "gray
 
 
 def rgb_image(rgb: np.ndarray, low_pct: float = 0.5, high_pct: float = 99.5) -> np.ndarray:
-    """Stretch an RGB raster of any dtype (H x W x 3, NaN allowed) to uint8 between two
-    percentiles taken over all channels."""
+    """Stretch an RGB raster of any dtype (H x W x 3) to uint8 between two percentiles
+    taken over all channels; pixels with a NaN channel get :data:`NAN_COLOUR`."""
     a = np.asarray(rgb, np.float64)[..., :3]
     finite = a[np.isfinite(a)]
     if finite.size == 0:
         return np.zeros(a.shape[:2] + (3,), np.uint8)
     lo, hi = np.percentile(finite, [low_pct, high_pct])
     span = hi - lo if hi > lo else 1.0
-    out = np.clip((a - lo) / span, 0, 1)
-    return np.nan_to_num(out * 255, nan=0).astype(np.uint8)
+    out = np.nan_to_num(np.clip((a - lo) / span, 0, 1) * 255, nan=0).astype(np.uint8)
+    out[~np.isfinite(a).all(axis=-1)] = NAN_COLOUR
+    return out
 
 
 def robust_range(
