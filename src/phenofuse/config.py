@@ -494,6 +494,10 @@ class CampaignConfig(Section):
         default_factory=lambda: StereoParams(),
         description="Stereo depth, height and 3-D traits",
     )
+    registration: RegistrationParams = field(
+        default_factory=lambda: RegistrationParams(),
+        description="Registration of every camera onto the master",
+    )
     radiometry: RadiometryParams = field(
         default_factory=lambda: RadiometryParams(),
         description="Digital numbers to reflectance (BRF)",
@@ -586,6 +590,7 @@ def _is_mapping(annotation: Any) -> bool:
 # Stage parameter models live beside their stages (they import ``Section`` and ``field`` from
 # here); they are composed into the campaign configuration once everything above exists.
 from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
+from phenofuse.register.params import RegistrationParams  # noqa: E402
 from phenofuse.segment.params import OrganParams  # noqa: E402
 from phenofuse.stereo.params import StereoParams  # noqa: E402
 

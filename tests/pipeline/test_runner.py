@@ -130,8 +130,8 @@ def test_rerun_uses_the_cache_and_force_recomputes(campaign10):
     one = run_campaign(campaign10, workers=1, progress=False)
     # ... and only the steps that read it (not stereo, which reads the RGB pair)
     recomputed = {s for r in one.results for s in r.computed}
-    assert recomputed == {"plant", "brf", "organs", "traits"}
-    assert one.step_counts == {"computed": 4, "cached": 10 * n_steps - 4}
+    assert recomputed == {"register", "plant", "brf", "organs", "traits"}
+    assert one.step_counts == {"computed": 5, "cached": 10 * n_steps - 5}
     with pytest.raises(KeyError, match="unknown step 'plnt'"):
         run_campaign(campaign10, workers=1, progress=False, only=["plnt"])
 

@@ -73,6 +73,12 @@ def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
     return arr
 
 
+def read_pages(path: str | Path) -> list[np.ndarray]:
+    """The pages of a multi-page TIFF written by :func:`write_tiff` from a list of arrays."""
+    arr = tifffile.imread(path)
+    return list(arr) if arr.ndim == 3 else [arr]
+
+
 def image_shape(path: str | Path) -> tuple[int, ...]:
     """Shape of the first page of a TIFF without reading the pixels."""
     with tifffile.TiffFile(path) as tif:
@@ -106,13 +112,19 @@ def write_tiff(
     try:
         desc = json.dumps(metadata) if metadata else None
         if isinstance(data, np.ndarray):
-            tifffile.imwrite(tmp, data, description=desc, compression="zlib")
-        else:
-            with tifffile.TiffWriter(tmp) as tw:
-                for i, page in enumerate(data):
-                    tw.write(
-                        np.asarray(page), description=desc if i == 0 else None, compression="zlib"
-                    )
+            rgb = data.ndim == 3 and data.shape[-1] in (3, 4)
+            tifffile.imwrite(
+                tmp,
+                data,
+                description=desc,
+                compression="zlib",
+                photometric="rgb" if rgb else "minisblack",
+            )
+        else:  # one page per 2-D array, in one series (read back as C x H x W)
+            stack = np.stack([np.asarray(p) for p in data])
+            tifffile.imwrite(
+                tmp, stack, description=desc, compression="zlib", photometric="minisblack"
+            )
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -39,6 +39,9 @@ from phenofuse.radiometry import (
     reflectance,
     sky_conditions,
 )
+from phenofuse.register.capture import register_capture
+from phenofuse.register.depth import depth_from_points
+from phenofuse.register.params import RegistrationParams
 from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.segment.plant import exr_plant_mask, nir_plant_mask
 from phenofuse.stereo.capture import stereo_capture
@@ -71,7 +74,7 @@ def plant_step(ctx: StepContext) -> StepOutput:
     nir = None
     if master is not None and cap.has(master):
         try:
-            nir = ctx.image(master)
+            nir = _crop(ctx.image(master), _frame_crop(ctx))
         except InputError as exc:
             if green_mask is None:
                 raise
@@ -141,15 +144,8 @@ def _frame_crop(ctx: StepContext) -> list[int] | None:
 
 
 def _brf_stack(ctx: StepContext) -> np.ndarray:
-    """The brf step's pages as an H x W x C stack (from memory or from brf.tif)."""
-    n = len(ctx.upstream_meta["brf"]["band_nm"])
-    pages = ctx.product("brf")
-    if isinstance(pages, list):
-        return np.stack(pages, axis=-1)
-    arr = np.asarray(pages)
-    if arr.ndim == 2:
-        return arr[..., None]
-    return np.moveaxis(arr, 0, -1) if arr.shape[0] == n and arr.shape[-1] != n else arr
+    """The brf step's pages as an H x W x C stack."""
+    return np.stack(ctx.product("brf"), axis=-1)
 
 
 def load_panel(cfg) -> PanelConfig | None:
@@ -259,6 +255,109 @@ def stereo_step(ctx: StepContext) -> StepOutput:
             "bin_edges_deg": la.bin_edges_deg.tolist(),
             "fractions": la.fractions.tolist(),
         },
+    }
+    return out
+
+
+def _left_depth_to_master(depth_left: np.ndarray, left, master, params) -> np.ndarray:
+    """Master-frame depth map from the stereo depth of the left camera (z-buffered)."""
+    ok = np.isfinite(depth_left)
+    grid = left.pixel_grid()[ok.ravel()]
+    rays = left.rays(grid)  # unit rays in the rig frame
+    axis = left.R[:, 2]  # the left camera's optical axis in the rig frame
+    z = depth_left[ok].astype(float)
+    points = left.C + rays * (z / (rays @ axis))[:, None]
+    return depth_from_points(points, master, params)
+
+
+def register_step(ctx: StepContext) -> StepOutput:
+    """Align every slave onto the master, crop to the common zone (SPEC §4).
+
+    With the stereo depth the ``depth`` strategy warps each pixel through the calibrated
+    poses; otherwise the strategy's stand-in methods run. Depth and height are written in the
+    cropped master frame.
+    """
+    p: RegistrationParams = ctx.params  # type: ignore[assignment]
+    rig, cap = ctx.rig, ctx.capture
+    master = rig.master
+    master_img = ctx.image(master)
+    out = StepOutput()
+    cams = rig_cameras(rig)
+    rgb = [n for n, c in rig.cameras.items() if c.kind == "rgb" and cap.has(n)]
+    # the RGB camera nearest the master stands for the pair (SPEC §4)
+    nearest_rgb = min(rgb, key=lambda n: float(np.linalg.norm(cams[n].C)), default=None)
+    slaves: dict[str, np.ndarray] = {}
+    for name, cam in rig.cameras.items():
+        if name == master or not cap.has(name) or (cam.kind == "rgb" and name != nearest_rgb):
+            continue
+        try:
+            slaves[name] = ctx.image(name)
+        except InputError as exc:
+            out.qc.append((exc.reason, exc.message))
+    depth = None
+    left = rig.stereo.left if rig.stereo is not None else None
+    if left is not None and ctx.has_product(f"{left}/depth"):
+        depth = _left_depth_to_master(
+            ctx.product(f"{left}/depth"), cams[left], cams[master], p.depth
+        )
+    kinds = {n: c.kind for n, c in rig.cameras.items()}
+    full_scale = {n: c.max_dn for n, c in rig.cameras.items() if c.max_dn is not None}
+    res = register_capture(
+        master_img,
+        slaves,
+        cams,
+        p,
+        depth=depth,
+        master_name=master,
+        kinds=kinds,
+        full_scale=full_scale,
+    )
+    x0, y0, x1, y1 = (int(v) for v in res.crop)
+    out.frame = {"reference": master, "crop": [x0, y0, x1, y1]}
+    slaves_meta = {}
+    for name, reg in res.slaves.items():
+        if reg.qc:
+            out.qc.append((f"registration:{name}", f"{name}: {reg.qc}"))
+        aligned = res.cropped(name)
+        if aligned is not None:
+            out.rasters[f"aligned_{name}"] = aligned.astype(np.float32)
+        slaves_meta[name] = {
+            "method": reg.method,
+            "qc": reg.qc,
+            "seconds": round(reg.seconds, 3),
+            "plant_mask_error_pct": reg.plant_mask_error_pct,
+            "attempts": [
+                {"method": a.method, "ok": a.ok, "reason": a.reason, "seconds": round(a.seconds, 3)}
+                for a in reg.attempts
+            ],
+        }
+    out.qc.extend(
+        (q.split(":")[0] + ":" + q.split(":")[1] if q.count(":") else q, q) for q in res.qc
+    )
+    if depth is not None:
+        d = depth[y0:y1, x0:x1]
+        out.rasters["depth"] = d
+        ground = ctx.upstream_meta.get("stereo", {}).get("ground_distance_m")
+        if ground is not None:
+            # the ground plane's distance from the master = the left camera's + its offset
+            out.rasters["height"] = (float(ground) + float(cams[left].C[2]) - d).astype(np.float32)
+    for name, reg in res.slaves.items():
+        if reg.plant_mask_error_pct is not None:
+            out.traits.append(
+                TraitValue(
+                    "plant",
+                    "plant_mask_error",
+                    reg.plant_mask_error_pct,
+                    "%",
+                    f"register_{res.strategy}(slave={name})",
+                )
+            )
+    out.meta = {
+        "crop": [x0, y0, x1, y1],
+        "strategy": res.strategy,
+        "distance_m": res.distance_m,
+        "seconds": round(res.seconds, 3),
+        "slaves": slaves_meta,
     }
     return out
 
@@ -530,9 +629,21 @@ STEPS: tuple[Step, ...] = (
         "plausible_height_pct, canopy_distance, ear_top_height",
     ),
     Step(
+        name="register",
+        func=register_step,
+        sensors=(("master",),),
+        uses=("stereo",),
+        section="registration",
+        outputs=("aligned_<sensor>", "depth", "height"),
+        version="1",
+        description="every slave aligned on the 800-nm master, cropped to the common zone; "
+        "depth/height in the master frame",
+    ),
+    Step(
         name="plant",
         func=plant_step,
         sensors=(("master",), ("rgb",)),
+        uses=("register",),
         section="plant",
         outputs=("plant",),
         version="1",

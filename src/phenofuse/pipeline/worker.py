@@ -18,12 +18,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import tifffile
 from pydantic import BaseModel
 
 import phenofuse
 from phenofuse.capture import Capture
 from phenofuse.config import QcParams, RigConfig
-from phenofuse.io.images import InputError, read_image, write_json, write_tiff
+from phenofuse.io.images import InputError, read_pages, write_json, write_tiff
 from phenofuse.pipeline.framework import Step, StepContext, StepSkipped
 
 MARKERS = ".steps"
@@ -159,8 +160,10 @@ def _read_marker(path: Path) -> dict | None:
         return None
 
 
-def _lazy_raster(path: Path):
-    return lambda: read_image(path, path.stem)
+def _lazy_raster(path: Path, pages: bool = False):
+    if pages:
+        return lambda: read_pages(path)
+    return lambda: tifffile.imread(path)
 
 
 def process_capture(job: Job, capture: Capture) -> CaptureResult:
@@ -252,7 +255,7 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
         if marker["status"] in ("ok",):
             done[step.name] = key
             for r in marker.get("rasters", []):
-                upstream[r] = _lazy_raster(folder / f"{r}.tif")
+                upstream[r] = _lazy_raster(folder / f"{r}.tif", r in marker.get("pages", []))
             upstream_meta[step.name] = marker.get("meta", {})
             if marker.get("frame"):
                 frame = marker["frame"]
@@ -369,6 +372,7 @@ def _run_step(
         marker.update(
             status="ok",
             rasters=sorted(out.rasters),
+            pages=sorted(k for k, v in out.rasters.items() if isinstance(v, list | tuple)),
             traits=[
                 {
                     "organ": t.organ,
