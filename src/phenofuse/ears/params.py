@@ -74,8 +74,8 @@ class EarParams(Section):
     )
     max_det: int = field(
         1000,
-        description="Most ears kept per tile and per image (dense canopies hold several "
-        "hundred ears per capture)",
+        description="Most ears kept per detector call, i.e. per tile (dense canopies hold "
+        "several hundred ears per capture)",
         ge=1,
     )
     threads: int = field(
@@ -136,9 +136,9 @@ class EarParams(Section):
         "model can lose to NMS, ensemble-boxes issue #17)",
     )
     merge_iou_threshold: float = field(
-        0.55,
-        description="IoU at which two proposals are the same ear when merging (WBF iou_thr or "
-        "NMS threshold)",
+        0.45,
+        description="IoU above which two proposals are the same ear when merging (NMS "
+        "threshold or WBF iou_thr); 0.45 gave the best F1 for both in benchmarks/ears.py",
         gt=0,
         le=1,
     )
@@ -163,11 +163,19 @@ class EarParams(Section):
         "-(2g - r - b) (ears less green than leaves); the ear is the side holding the box "
         "centre",
     )
-    grabcut_iterations: int = field(3, description="GrabCut iterations", ge=1)
+    grabcut_iterations: int = field(2, description="GrabCut iterations", ge=1)
+    grabcut_max_side: int = field(
+        64,
+        description="GrabCut runs on the box's context shrunk so its longer side is at most "
+        "this (speed); the mask is scaled back",
+        unit="px",
+        ge=8,
+    )
     grabcut_margin: float = field(
         0.25,
-        description="Context around the box given to GrabCut as sure background, as a share "
-        "of the box size (clipped to the tile)",
+        description="Context around the box given to GrabCut as background, as a share of "
+        "the box size (clipped to the tile); other detected boxes in it are probable "
+        "foreground, so neighbouring ears do not teach the background model ear colours",
         ge=0,
     )
     keep_largest_component: bool = field(

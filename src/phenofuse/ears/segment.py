@@ -6,8 +6,11 @@ each box is segmented on its own by
 
 - ``grabcut``: ``cv2.grabCut`` initialised with the box as probable foreground and a margin
   around it (inside the box's tile) as sure background, so the colour models are learnt from
-  the ear and its surroundings; boxes without surroundings (an image-filling box) fall back
-  to Otsu;
+  the ear and its surroundings; the other detected boxes in that margin are probable
+  foreground (in a dense canopy the margin holds neighbouring ears, which would otherwise
+  teach the background model the ear colours); the context is shrunk to
+  ``grabcut_max_side`` pixels for speed; boxes without surroundings (an image-filling box)
+  fall back to Otsu;
 - ``otsu``: an Otsu threshold on one channel over the box pixels, the ear being the side
   that holds the box centre;
 
@@ -221,6 +224,7 @@ def segment_box(
     box: np.ndarray,
     params: EarParams,
     region: tuple[int, int, int, int] | None = None,
+    others: np.ndarray | None = None,
 ) -> BoxMask:
     """Mask of the ear inside one box.
 
@@ -236,6 +240,9 @@ def segment_box(
     region : tuple of int, optional
         ``(x0, y0, x1, y1)`` the mask and its context must stay in (the box's tile); the
         whole image when None.
+    others : numpy.ndarray, optional
+        ``(M, >=4)`` other detected boxes (image pixels): probable foreground in GrabCut's
+        context.
 
     Returns
     -------
@@ -256,13 +263,31 @@ def segment_box(
     use_grabcut = params.segment_method == "grabcut" and n_context >= 16 and bw >= 2 and bh >= 2
     if use_grabcut:
         gc = np.full(crop.shape[:2], cv2.GC_BGD, np.uint8)
+        if others is not None and len(others):
+            for ob in np.asarray(others, np.float64).reshape(len(others), -1):
+                ox0, oy0, ox1, oy1 = box_pixels(ob, (cx0, cy0, cx1, cy1))
+                if ox1 > ox0 and oy1 > oy0:
+                    gc[oy0 - cy0 : oy1 - cy0, ox0 - cx0 : ox1 - cx0] = cv2.GC_PR_FGD
         gc[inner[1] : inner[3], inner[0] : inner[2]] = cv2.GC_PR_FGD
+        ch, cw = crop.shape[:2]
+        f = min(1.0, params.grabcut_max_side / max(ch, cw))
+        small, gc_small = crop, gc
+        if f < 1.0:
+            size = (max(2, round(cw * f)), max(2, round(ch * f)))
+            small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
+            gc_small = cv2.resize(gc, size, interpolation=cv2.INTER_NEAREST)
         bgd = np.zeros((1, 65), np.float64)
         fgd = np.zeros((1, 65), np.float64)
         try:
-            cv2.grabCut(crop, gc, None, bgd, fgd, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
-            full = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
-            mask = full[inner[1] : inner[3], inner[0] : inner[2]]
+            if not (gc_small == cv2.GC_BGD).any():
+                raise cv2.error("no background left")
+            cv2.grabCut(
+                small, gc_small, None, bgd, fgd, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK
+            )
+            fg = ((gc_small == cv2.GC_FGD) | (gc_small == cv2.GC_PR_FGD)).astype(np.uint8)
+            if f < 1.0:
+                fg = cv2.resize(fg, (cw, ch), interpolation=cv2.INTER_NEAREST)
+            mask = fg[inner[1] : inner[3], inner[0] : inner[2]] > 0
         except cv2.error:  # degenerate colour statistics (e.g. a flat crop)
             use_grabcut = False
     if not use_grabcut:
@@ -283,9 +308,23 @@ def segment_boxes(
     params: EarParams,
     regions: list[tuple[int, int, int, int]] | None = None,
 ) -> list[BoxMask]:
-    """:func:`segment_box` for every row of ``boxes`` (``regions[i]`` for box ``i``)."""
+    """:func:`segment_box` for every row of ``boxes`` (``regions[i]`` for box ``i``; the other
+    boxes near each one are its probable-foreground neighbours)."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 5)
-    return [
-        segment_box(rgb, b, params, None if regions is None else regions[i])
-        for i, b in enumerate(boxes)
-    ]
+    out = []
+    m = params.grabcut_margin
+    w, h = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    ctx = np.column_stack(
+        [boxes[:, 0] - m * w, boxes[:, 1] - m * h, boxes[:, 2] + m * w, boxes[:, 3] + m * h]
+    )
+    for i, b in enumerate(boxes):
+        near = (
+            (boxes[:, 0] < ctx[i, 2])
+            & (boxes[:, 2] > ctx[i, 0])
+            & (boxes[:, 1] < ctx[i, 3])
+            & (boxes[:, 3] > ctx[i, 1])
+        )
+        near[i] = False
+        region = None if regions is None else regions[i]
+        out.append(segment_box(rgb, b, params, region, boxes[near]))
+    return out
