@@ -210,3 +210,24 @@ def test_ears_capture_on_a_synthetic_2560_x_2048_canopy(blob_detector):
     assert res.density.density_m2 == pytest.approx(40 / footprint_m2(1.5, 44.3, 33.6))
     s = res.summary()
     assert s["corrected_count"] == 40 and len(s["boxes"]) == 45 and s["qc"] == []
+
+
+def test_grabcut_in_a_dense_cluster_uses_neighbour_boxes():
+    """Neighbouring ears inside a box's margin must not teach the background model the ear
+    colour: with the other boxes as probable foreground, every ear of a tight cluster gets
+    its mask."""
+    from phenofuse.ears import segment_boxes
+
+    img = canopy((300, 300), seed=5)
+    truth = np.zeros((300, 300), np.uint8)
+    centres = [(100, 150), (150, 150), (200, 150), (150, 95), (150, 205)]
+    for c in centres:
+        draw_ear(img, truth, c, (16, 24), 0)
+    img = finish(img)
+    boxes = np.array([[x - 18, y - 26, x + 19, y + 27, 0.9] for x, y in centres], float)
+    res = segment_boxes(img, boxes, EarParams())
+    assert all(b.accepted for b in res), [b.reason for b in res]
+    full = np.zeros((300, 300), bool)
+    for b in res:
+        full[b.y0 : b.y0 + b.mask.shape[0], b.x0 : b.x0 + b.mask.shape[1]] |= b.mask
+    assert iou(full, truth.astype(bool)) > 0.8
