@@ -52,6 +52,7 @@ code, td.code { font-family:ui-monospace, "DejaVu Sans Mono", monospace; font-si
 .sev.warning { color:var(--warn); background:var(--warnbg); }
 .sev.ok { color:var(--ok); background:#e3f4e8; }
 .note { color:var(--muted); font-size:13px; }
+td.method { color:var(--muted); min-width:260px; font-size:12px; overflow-wrap:anywhere; }
 .variants { color:var(--muted); font-size:12px; cursor:help; border-bottom:1px dotted; }
 .figs { display:grid; grid-template-columns:repeat(auto-fill,minmax(560px,1fr)); gap:18px; }
 figure { margin:0; padding:8px; border:1px solid var(--line); border-radius:6px; background:#fff; }
@@ -261,8 +262,9 @@ def render_traits(overview: pd.DataFrame) -> str:
         parts.append("<p>No trait was recorded.</p></section>")
         return "".join(parts)
     parts.append(
-        '<p class="lead">Over all captures: <i>n</i> finite values (missing = NaN, flagged = '
-        "with a qc reason), median and quartiles. Click a column header to sort.</p>"
+        '<p class="lead">Over all captures: <i>n</i> finite values, NaN values (no value), '
+        "flagged values (with a qc reason), median, quartiles Q1 / Q3 and inter-quartile "
+        "range, in the unit shown. Click a column header to sort.</p>"
     )
     rows = []
     for r in overview.itertuples(index=False):
@@ -281,12 +283,16 @@ def render_traits(overview: pd.DataFrame) -> str:
             f'<td class="num" data-sort="{r.n_flagged}">{r.n_flagged}</td>'
             f"{_num(r.median)}{_num(r.q25)}{_num(r.q75)}{_num(r.iqr)}"
             f"<td>{_e(unit_label(r.unit))}</td>"
-            f'<td class="code msg">{_e(r.method)}{variants}</td></tr>'
+            f'<td class="code method">{_e(r.method).replace(",", ",<wbr>")}{variants}</td></tr>'
         )
     parts.append(
         '<table class="sortable" id="trait-overview"><thead><tr><th>Trait</th><th>Organ</th>'
-        "<th>n</th><th>Missing</th><th>Flagged</th><th>Median</th><th>Q1 (25 %)</th>"
-        "<th>Q3 (75 %)</th><th>IQR</th><th>Unit</th><th>Method</th></tr></thead>"
+        '<th title="finite values">n</th><th title="values that are NaN (no value)">NaN</th>'
+        '<th title="values with a qc reason">Flagged</th><th>Median</th>'
+        '<th title="first quartile (25th percentile)">Q1</th>'
+        '<th title="third quartile (75th percentile)">Q3</th>'
+        '<th title="inter-quartile range Q3 - Q1">IQR</th><th>Unit</th><th>Method</th>'
+        "</tr></thead>"
         f"<tbody>{''.join(rows)}</tbody></table></section>"
     )
     return "".join(parts)
