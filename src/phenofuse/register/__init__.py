@@ -10,6 +10,9 @@ Public API
 * QA: :mod:`phenofuse.register.qa`; fusion: :mod:`phenofuse.register.fusion`.
 """
 
+# phenofuse.config composes RegistrationParams into the campaign model at its end: load it
+# first so that importing this package on its own never meets a half-initialised config.
+import phenofuse.config  # noqa: F401  (isort: skip)
 from phenofuse.register.bspline import register_bspline
 from phenofuse.register.capture import (
     Attempt,
