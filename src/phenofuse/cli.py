@@ -23,6 +23,11 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Inspect the configuration format.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
+ears_app = typer.Typer(
+    help="Wheat ears: detect with an ONNX YOLO-family model, evaluate against labels.",
+    no_args_is_help=True,
+)
+app.add_typer(ears_app, name="ears")
 
 out = Console()
 err = Console(stderr=True)
@@ -179,11 +184,67 @@ def run(
     )
 
 
+ModelOpt = Annotated[
+    Path | None,
+    typer.Option("--model", help="ONNX model (YOLOv5/v8/11 export) [default: [ears] model_path]"),
+]
+
+
+def _ear_detector(model: Path | None, tiling: str):
+    from phenofuse.ears import EarModelError, EarParams, make_detector
+
+    params = EarParams(model_path=str(model) if model else None, tiling=tiling)
+    try:
+        return params, make_detector(params)
+    except EarModelError as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(2) from exc
+
+
+@ears_app.command("detect")
+def ears_detect(
+    images: Annotated[list[Path], typer.Argument(help="Image files (TIFF, PNG, JPEG)")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for <image stem>.json")],
+    model: ModelOpt = None,
+    tiling: Annotated[str, typer.Option(help="grid (thesis 2 x 2), overlap or none")] = "grid",
+) -> None:
+    """Detect ears; write {"boxes": [[x0, y0, x1, y1, score], ...], "count": N} per image."""
+    from phenofuse.ears import EarImageError, detect_images
+    from phenofuse.io.images import write_json
+
+    params, detector = _ear_detector(model, tiling)
+    try:
+        results = detect_images(images, detector, params)
+    except EarImageError as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(2) from exc
+    for path, result in results.items():
+        write_json(out / f"{Path(path).stem}.json", result)
+    err.print(f"{len(results)} image(s): {sum(r['count'] for r in results.values())} ears -> {out}")
+
+
+@ears_app.command("evaluate")
+def ears_evaluate(
+    images: Annotated[Path, typer.Option("--images", help="Folder of labelled images")],
+    labels: Annotated[Path, typer.Option("--labels", help="Label file or folder")],
+    format: Annotated[str, typer.Option("--format", help="gwhd, yolo or coco")] = "gwhd",
+    model: ModelOpt = None,
+    tiling: Annotated[str, typer.Option(help="grid, overlap or none (GWHD tiles: none)")] = "none",
+) -> None:
+    """Detection metrics (TP/FP/FN at IoU 0.5, P, R, F1, AP@0.5, mAP@0.5:0.75) as JSON."""
+    from phenofuse.ears import evaluate_folder
+
+    params, detector = _ear_detector(model, tiling)
+    print(json.dumps(evaluate_folder(images, labels, format, detector, params), indent=2))
+
+
 def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
+    from phenofuse.report.cli import report
     from phenofuse.simulate.cli import simulate
 
     app.command("simulate")(simulate)
+    app.command("report")(report)
 
 
 _register_stage_commands()

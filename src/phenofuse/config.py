@@ -494,6 +494,10 @@ class CampaignConfig(Section):
         default_factory=lambda: StereoParams(),
         description="Stereo depth, height and 3-D traits",
     )
+    ears: EarParams = field(
+        default_factory=lambda: EarParams(),
+        description="Wheat-ear detection, masks and density",
+    )
     registration: RegistrationParams = field(
         default_factory=lambda: RegistrationParams(),
         description="Registration of every camera onto the master",
@@ -589,6 +593,7 @@ def _is_mapping(annotation: Any) -> bool:
 
 # Stage parameter models live beside their stages (they import ``Section`` and ``field`` from
 # here); they are composed into the campaign configuration once everything above exists.
+from phenofuse.ears.params import EarParams  # noqa: E402
 from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
 from phenofuse.register.params import RegistrationParams  # noqa: E402
 from phenofuse.segment.params import OrganParams  # noqa: E402

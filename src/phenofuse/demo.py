@@ -1,42 +1,41 @@
-"""``make demo``: build an example campaign, run the whole pipeline, say where things are."""
+"""``make demo``: simulate a small trial, run the whole pipeline, say where things are."""
 
 from __future__ import annotations
 
 import shutil
 import sys
+import time
 from pathlib import Path
 
 from rich.console import Console
 
-from phenofuse.examples import tiny_campaign
 from phenofuse.pipeline.runner import run_campaign
+from phenofuse.simulate import simulate_campaign
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Write the demo campaign into the given folder (default ``demo``) and run it."""
+    """Simulate the ``small`` preset into the given folder (default ``demo``) and run it."""
     argv = sys.argv[1:] if argv is None else argv
     folder = Path(argv[0] if argv else "demo").resolve()
     console = Console(stderr=True)
     if folder.exists():
         shutil.rmtree(folder)
-    example = Path(__file__).resolve().parents[2] / "examples" / "tiny"
-    if (example / "campaign.toml").is_file():
-        console.print(f"copying the example campaign {example} to {folder}")
-        shutil.copytree(example, folder, ignore=shutil.ignore_patterns("results"))
-        campaign = folder / "campaign.toml"
-    else:
-        console.print(f"writing an example campaign to {folder}")
-        campaign = tiny_campaign(folder, n_captures=6, n_plots=3, seed=0)
+    console.print(f"simulating a small trial (2 plots x 2 dates x 2 captures) into {folder} ...")
+    t0 = time.perf_counter()
+    campaign = simulate_campaign(folder, preset="small", seed=0)
+    console.print(f"simulated in {time.perf_counter() - t0:.0f} s; running the pipeline")
     summary = run_campaign(campaign, console=console)
     out = summary.output_dir
     console.print(
         f"\n[bold]done[/]: {summary.n_captures} captures in {summary.duration_s:.1f} s\n"
-        f"  campaign : {campaign}\n"
-        f"  database : {out / 'results.duckdb'}\n"
+        f"  report   : {out / 'report' / 'index.html'}\n"
         f"  traits   : {out / 'traits.parquet'}  {out / 'traits.csv'}\n"
         f"  per plot : {out / 'plots.parquet'}\n"
+        f"  database : {out / 'results.duckdb'}\n"
         f"  rasters  : {out / 'captures'}\n"
-        f"  log      : {out / 'run.log'}"
+        f"  log      : {out / 'run.log'}\n"
+        f"  truth    : {folder / 'truth'} (the simulator's ground truth)",
+        highlight=False,
     )
     return 0
 

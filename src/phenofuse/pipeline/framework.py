@@ -57,6 +57,8 @@ class StepOutput:
     frame : dict or None
         ``{"reference": sensor, "crop": [x0, y0, x1, y1]}`` when the step defines the frame of
         its rasters.
+    files : dict
+        Name -> JSON-serialisable object written as ``<name>.json`` (e.g. ``ears``).
     """
 
     rasters: dict[str, Any] = field(default_factory=dict)
@@ -64,6 +66,7 @@ class StepOutput:
     qc: list[tuple[str, str]] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
     frame: dict[str, Any] | None = None
+    files: dict[str, Any] = field(default_factory=dict)
 
 
 class StepSkipped(Exception):

@@ -168,6 +168,7 @@ def run_campaign(
     steps: tuple[Step, ...] = STEPS,
     console: Console | None = None,
     on_result: Callable[[CaptureResult], None] | None = None,
+    report: bool = True,
 ) -> RunSummary:
     """Run the pipeline on a campaign.
 
@@ -189,6 +190,8 @@ def run_campaign(
         The step declarations (the default pipeline unless testing).
     console
         Where messages go (rich console on stderr by default).
+    report
+        Write ``results/report/index.html`` at the end.
 
     Raises
     ------
@@ -361,6 +364,8 @@ def run_campaign(
     finally:
         store.close()
         runlog.close()
+    if report:  # after the store is closed: the report reads it
+        _report(out, config_path, run_id, console)
     return RunSummary(
         run_id,
         out,
@@ -371,6 +376,22 @@ def run_campaign(
         results,
         len(rejected),
     )
+
+
+def _report(out: Path, config_path: Path, run_id: str, console: Console) -> None:
+    """Build the HTML report; a failure is logged, never fatal (the results are written)."""
+    from phenofuse.report import build_report
+
+    runlog = RunLog(out / "run.log", run_id)
+    try:
+        path = build_report(out, config_path)
+    except Exception as exc:  # the report must never cost the run its results
+        runlog.event("report_failed", level="error", error=f"{type(exc).__name__}: {exc}")
+        console.print(f"[red]report failed[/]: {type(exc).__name__}: {exc}", highlight=False)
+    else:
+        runlog.event("report_written", path=str(path))
+    finally:
+        runlog.close()
 
 
 def _is_fatal(problem) -> bool:

@@ -10,12 +10,14 @@ append a :class:`~phenofuse.pipeline.framework.Step` to :data:`STEPS` (see
 from __future__ import annotations
 
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
 
 import numpy as np
 
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
+from phenofuse.ears import EarModelError, EarParams, ears_capture, make_detector
 from phenofuse.geometry import rig_cameras
 from phenofuse.io.images import InputError
 from phenofuse.pipeline.framework import (
@@ -45,6 +47,7 @@ from phenofuse.register.params import RegistrationParams
 from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.segment.plant import exr_plant_mask, nir_plant_mask
 from phenofuse.stereo.capture import stereo_capture
+from phenofuse.stereo.descriptors import ear_top_height
 from phenofuse.stereo.errors import StereoInputError
 from phenofuse.stereo.params import StereoParams
 from phenofuse.traits import INDICES, compute_index, organ_median
@@ -220,10 +223,8 @@ def stereo_step(ctx: StepContext) -> StepOutput:
     left_name, right_name = rig.stereo.left, rig.stereo.right
     left, right = ctx.image(left_name), ctx.image(right_name)
     cams = rig_cameras(rig)
-    ear_key = f"{left_name}/ears"
-    ears = ctx.product(ear_key).astype(bool) if ctx.has_product(ear_key) else None
     try:
-        res = stereo_capture(left, right, cams[left_name], cams[right_name], p, None, ears)
+        res = stereo_capture(left, right, cams[left_name], cams[right_name], p)
     except StereoInputError as exc:
         raise InputError(f"stereo_{exc.reason}", str(exc)) from exc
     out = StepOutput()
@@ -362,6 +363,63 @@ def register_step(ctx: StepContext) -> StepOutput:
     return out
 
 
+def ears_step(ctx: StepContext) -> StepOutput:
+    """Wheat ears on the RGB camera (SPEC §3): detection by tiles, masks, corrected count,
+    ears per m² at the stereo ear depth, ear-top height from the stereo height map."""
+    p: EarParams = ctx.params  # type: ignore[assignment]
+    if not p.model_path:
+        raise StepSkipped("no_ear_model", "no ear model configured ([ears] model_path)")
+    rig = ctx.rig
+    name = resolve_role("rgb", rig)
+    cam = rig.cameras[name]
+    rgb = ctx.image(name)
+    try:
+        detector = _detector(p)
+    except EarModelError as exc:
+        raise InputError("ear_model", str(exc)) from exc
+    depth = ctx.product(f"{name}/depth") if ctx.has_product(f"{name}/depth") else None
+    hfov, vfov = cam.fov_deg
+    res = ears_capture(
+        rgb, detector, p, depth, hfov_deg=hfov, vfov_deg=vfov, bit_depth=cam.bit_depth
+    )
+    out = StepOutput()
+    out.qc.extend((q.split(":")[0] if ":" in q else q, q) for q in res.qc)
+    out.rasters[f"{name}/ears"] = res.mask.astype(np.uint8)
+    out.files["ears"] = {"frame": name, **res.summary()}
+    method = (
+        f"{p.adapter}(model={Path(p.model_path).name},tiling={p.tiling},"
+        f"merge={p.merge_method},masks={p.segment_method})"
+    )
+    out.traits.append(TraitValue("ears", "ear_count", float(res.corrected_count), "ears", method))
+    out.traits.append(
+        TraitValue(
+            "ears",
+            "ear_density",
+            res.density.density_m2,
+            "ears m-2",
+            f"eq9_footprint(distance={res.density.source})",
+        )
+    )
+    if ctx.has_product(f"{name}/height") and res.n_objects:
+        top = ear_top_height(ctx.product(f"{name}/height"), res.mask)
+        if np.isfinite(top):
+            out.traits.append(
+                TraitValue("ears", "ear_top_height", float(top), "m", "mean_of_ear_p95_height")
+            )
+    return out
+
+
+_DETECTORS: dict[str, Any] = {}
+
+
+def _detector(p: EarParams):
+    """One detector per worker process and model (loading an ONNX model takes time)."""
+    key = p.model_dump_json()
+    if key not in _DETECTORS:
+        _DETECTORS[key] = make_detector(p)
+    return _DETECTORS[key]
+
+
 def panel_step(ctx: StepContext) -> StepOutput:
     """Reference-target DN of a panel capture (SPEC §5), and the BRF it measures with its
     own ILS record: the inputs of the per-date correction and of the ILS-less captures."""
@@ -398,7 +456,7 @@ def panel_step(ctx: StepContext) -> StepOutput:
             out.traits.append(
                 TraitValue(
                     "image",
-                    f"brf_{b.band_nm:g}",
+                    f"panel_brf_{b.band_nm:g}",
                     measured[b.name],
                     "1",
                     f"panel_reference_target({panel.reference_target},ils_irradiance)",
@@ -621,12 +679,21 @@ STEPS: tuple[Step, ...] = (
         name="stereo",
         func=stereo_step,
         sensors=(("stereo_left", "stereo_right"),),
-        uses=("ears",),
         section="stereo",
         outputs=("<left>/depth", "<left>/height"),
         version="1",
         description="SGBM depth and height in the left RGB grid; height_*, leaf_angle_mean, "
         "plausible_height_pct, canopy_distance, ear_top_height",
+    ),
+    Step(
+        name="ears",
+        func=ears_step,
+        sensors=(("rgb",),),
+        uses=("stereo",),
+        section="ears",
+        outputs=("<rgb>/ears", "ears.json"),
+        version="1",
+        description="ear detection (ONNX), masks, ear_count, ear_density, ear_top_height",
     ),
     Step(
         name="register",

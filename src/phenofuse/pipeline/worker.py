@@ -368,6 +368,8 @@ def _run_step(
     else:
         for name, data in out.rasters.items():
             write_tiff(folder / f"{name}.tif", data)
+        for name, obj in out.files.items():
+            write_json(folder / f"{name}.json", obj)
         qc = [list(q) for q in (ctx.warnings + out.qc)]
         marker.update(
             status="ok",
