@@ -342,6 +342,12 @@ def register_step(ctx: StepContext) -> StepOutput:
         if ground is not None:
             # the ground plane's distance from the master = the left camera's + its offset
             out.rasters["height"] = (float(ground) + float(cams[left].C[2]) - d).astype(np.float32)
+    # the ear mask found on the RGB camera, carried into the master frame by its transform
+    ears_key = f"{nearest_rgb}/ears"
+    reg_rgb = res.slaves.get(nearest_rgb) if nearest_rgb else None
+    if ctx.has_product(ears_key) and reg_rgb is not None and reg_rgb.transform is not None:
+        warped = reg_rgb.transform.warp(ctx.product(ears_key).astype(np.float32))
+        out.rasters["ears_mask"] = (np.nan_to_num(warped[y0:y1, x0:x1]) >= 0.5).astype(np.uint8)
     for name, reg in res.slaves.items():
         if reg.plant_mask_error_pct is not None:
             out.traits.append(
@@ -648,7 +654,27 @@ def traits_step(ctx: StepContext) -> StepOutput:
         masks["sunny_leaves"] = sunlit & (labels == 1)
         masks["shady_leaves"] = ~sunlit & (labels == 1)
     band_nm = list(meta["band_nm"])
+    thermal = resolve_role("thermal", ctx.rig)
+    temperature = None
+    if thermal is not None and ctx.has_product(f"aligned_{thermal}"):
+        temperature = ctx.product(f"aligned_{thermal}")
+        if temperature.shape != labels.shape:
+            temperature = None
     for organ, m in masks.items():
+        if (
+            temperature is not None
+            and organ != "image"
+            and np.count_nonzero(m) >= p.min_organ_pixels
+        ):
+            out.traits.append(
+                TraitValue(
+                    organ,
+                    "temperature",
+                    organ_median(temperature, m),
+                    "°C",
+                    f"median_registered_{thermal}_over_organ_mask",
+                )
+            )
         if organ != "image" and np.count_nonzero(m) < p.min_organ_pixels:
             continue
         if organ != "image":  # image-level BRF comes from the brf step
@@ -699,7 +725,7 @@ STEPS: tuple[Step, ...] = (
         name="register",
         func=register_step,
         sensors=(("master",),),
-        uses=("stereo",),
+        uses=("stereo", "ears"),
         section="registration",
         outputs=("aligned_<sensor>", "depth", "height"),
         version="1",
