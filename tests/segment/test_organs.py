@@ -19,6 +19,11 @@ LEAF = np.array([0.04, 0.10, 0.04, 0.30, 0.46, 0.47])
 DAMAGE = np.array([0.06, 0.11, 0.14, 0.27, 0.36, 0.37])
 SOIL = np.array([0.09, 0.12, 0.16, 0.19, 0.24, 0.26])
 EAR = np.array([0.06, 0.12, 0.11, 0.30, 0.42, 0.44])
+#: This scene darkens the shade by one factor in every band (no near-infrared-rich light
+#: scattered by the canopy, unlike the simulator and real canopies), so one NDVI threshold
+#: serves sunny and shady leaves; its 2x area-averaged leaf rims are leaf / soil mixed
+#: pixels of low NDVI, removed by a 1-px opening of the damage mask.
+FLAT_SHADE = OrganParams(damage_ndvi_shady=None, damage_opening_px=1)
 
 
 @functools.lru_cache(maxsize=4)
@@ -85,7 +90,7 @@ def test_strong_sun_masks_meet_accuracy_bars():
     # Strong direct sun (CT = 0.5): shaded parts get ~40 % of the light, so shaded leaves
     # (0.18 at 800 nm) overlap sunlit soil (0.22-0.26).
     brf, rgb, ear_mask, truth = scene(0.4)
-    masks = organ_masks(brf, BANDS, cloudiness_index=0.5, rgb=rgb, ear_mask=ear_mask)
+    masks = organ_masks(brf, BANDS, FLAT_SHADE, cloudiness_index=0.5, rgb=rgb, ear_mask=ear_mask)
     plant_truth = truth["leaf"] | truth["ear"]
     assert masks.strong_sun_rule
     plant_iou = iou(masks.plant, plant_truth)
@@ -115,9 +120,9 @@ def test_diffuse_light_nir_threshold_alone():
     # plant / soil (at 15 % the soil mode itself splits and the first minimum
     # falls inside it: a known limit of the first-minimum method).
     brf, rgb, ear_mask, truth = scene(0.9, seed=1)
-    masks = organ_masks(brf, BANDS, cloudiness_index=0.95, ear_mask=ear_mask)
+    masks = organ_masks(brf, BANDS, FLAT_SHADE, cloudiness_index=0.95, ear_mask=ear_mask)
     assert not masks.strong_sun_rule
-    assert masks.nir_threshold.method == "first_minimum"
+    assert masks.nir_threshold.method == "valley"
     assert iou(masks.plant, truth["leaf"] | truth["ear"]) >= 0.95
     assert f1(masks.damage, truth["damage"]) >= 0.8
 
@@ -138,8 +143,8 @@ def test_without_ear_mask_every_plant_pixel_is_leaf():
 
 def test_thresholds_are_parameters():
     brf, _, _, _ = scene(0.9, seed=1)
-    base = organ_masks(brf, BANDS)
-    strict = organ_masks(brf, BANDS, OrganParams(damage_ndvi=0.9))
+    base = organ_masks(brf, BANDS, FLAT_SHADE)
+    strict = organ_masks(brf, BANDS, FLAT_SHADE.model_copy(update={"damage_ndvi": 0.9}))
     assert strict.damage.sum() > base.damage.sum()
     with pytest.raises(ValueError, match="no band within"):
         organ_masks(brf[..., :3], BANDS[:3])

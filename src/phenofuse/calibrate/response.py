@@ -11,8 +11,9 @@ The pure part of ``phenofuse calibrate response`` lives here:
 1. :func:`locate_panel` finds the panel's ArUco marker (``cv2.aruco.ArucoDetector``) and the
    homography from the panel plane (mm, origin at the marker centre, x along marker corner
    0 -> 1, y along corner 0 -> 3) to the image;
-2. :func:`sample_targets` takes the median DN of the central part of every target (away from
-   its edges) and the share of saturated pixels;
+2. :func:`sample_targets` takes the DN of the central part of every target (away from its
+   edges; 10 %-trimmed mean by default, the median on request) and the share of saturated
+   pixels;
 3. :func:`fit_response` fits the curve through the origin (linear or polynomial) and reports
    R²; :func:`calibrate_camera` chains the three for one camera's image series;
 4. :func:`response_figure` draws the curves (thesis Fig. 38); the caller saves it.
@@ -30,6 +31,7 @@ from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
+from scipy.stats import trim_mean
 
 from phenofuse.config import PanelConfig, Section, field
 from phenofuse.io.spectra import Spectrum, band_integral, band_mean
@@ -91,9 +93,21 @@ class ResponseFitParams(Section):
     )
     min_dn: float = field(
         0.0,
-        description="Target samples with a median DN at or below this are dropped (dark noise)",
+        description="Target samples with a DN at or below this are dropped (dark noise)",
         unit="DN",
         ge=0,
+    )
+    statistic: Literal["trimmed_mean", "median"] = field(
+        "trimmed_mean",
+        description="DN of a target sample: the mean of its central pixels after dropping "
+        "trim_fraction at each end (robust, and not quantised to whole DN like the median, "
+        "which is off by up to 0.5 DN: 0.5 % on a dark target at 100 DN)",
+    )
+    trim_fraction: float = field(
+        0.1,
+        description="Share of the sampled pixels dropped at each end for the trimmed mean",
+        ge=0,
+        lt=0.5,
     )
 
 
@@ -376,6 +390,8 @@ class TargetSample:
         Median DN of the sampled pixels.
     mean_dn : float
         Mean DN of the sampled pixels.
+    trimmed_mean_dn : float
+        Mean DN after dropping ``trim_fraction`` of the pixels at each end.
     n_pixels : int
         Number of sampled pixels.
     saturated_share : float
@@ -386,6 +402,13 @@ class TargetSample:
     mean_dn: float
     n_pixels: int
     saturated_share: float
+    trimmed_mean_dn: float = float("nan")
+
+    def value(self, statistic: Literal["trimmed_mean", "median"] = "trimmed_mean") -> float:
+        """The sample's DN by the chosen statistic (``trimmed_mean`` or ``median``)."""
+        if statistic == "median":
+            return self.median_dn
+        return self.trimmed_mean_dn if np.isfinite(self.trimmed_mean_dn) else self.mean_dn
 
 
 def sample_targets(
@@ -429,6 +452,7 @@ def sample_targets(
             mean_dn=float(values.mean()),
             n_pixels=int(values.size),
             saturated_share=float(np.mean(values >= p.saturation_fraction * max_dn)),
+            trimmed_mean_dn=float(trim_mean(values, p.trim_fraction)),
         )
     return out
 
@@ -611,12 +635,12 @@ def calibrate_camera(
                 s is None
                 or s.n_pixels < p.min_pixels
                 or s.saturated_share > p.max_saturated_share
-                or s.median_dn <= p.min_dn
+                or s.value(p.statistic) <= p.min_dn
             ):
                 dropped += 1
                 continue
             h_list.append(float(exposure_at_lens(rho[name], e_band, shot.exposure_s)))
-            dn_list.append(s.median_dn)
+            dn_list.append(s.value(p.statistic))
             used.append(name)
     fit = fit_response(np.array(h_list), np.array(dn_list), p.model, p.degree)
     return ResponseFit(fit.curve, fit.r2, fit.rmse_dn, fit.hlens, fit.dn, dropped, tuple(used))

@@ -182,7 +182,8 @@ class PanelObservation:
     time : datetime.datetime
         Capture time (timezone-aware).
     target_dn : dict
-        Sensor name -> median DN of the reference target.
+        Sensor name -> DN of the reference target (trimmed mean of its central part by
+        default, ``ResponseFitParams.statistic``).
     exposure_s : dict
         Sensor name -> exposure time (s).
     reflectance : dict
@@ -245,7 +246,7 @@ def observe_panel(
         s = sample_targets(images[b.name], location, panel, full, p).get(ref)
         if s is None or s.n_pixels < p.min_pixels or s.saturated_share > p.max_saturated_share:
             continue
-        dn[b.name] = s.median_dn
+        dn[b.name] = s.value(p.statistic)
         exp[b.name] = float(exposure_s[b.name])
         rho[b.name] = target_reflectance(panel, b.band_nm, b.bandwidth_nm, b.filter_curve)[ref]
     return PanelObservation(capture_id, time, dn, exp, rho)

@@ -1,18 +1,24 @@
 """Organ masks on BRF maps (SPEC §5, thesis Ch. VII §4.3 and Ch. VIII §3).
 
-1. Plant vs soil: the 800-nm BRF above the first local minimum of its histogram
-   (:func:`phenofuse.segment.plant.first_histogram_minimum`). Under strong direct sun
-   (cloudiness index ``CT < 0.90``) sunlit soil reaches the 800-nm level of shaded leaves, so
-   the plant pixels low in 800 nm are re-tested: dark in the 490-nm band and / or green in
-   RGB (Excess Red below its threshold), ``strong_sun_combine`` choosing "any" (default:
-   keeps shaded, brown damaged leaves, which fail the colour test) or "all" (stricter on dark
-   soils).
+1. Plant vs soil: the 800-nm BRF above the soil / plant valley of its histogram
+   (:func:`nir_valley`): the first valley of the smoothed histogram, inside the search
+   range, that is at least ``valley_min_depth`` below both neighbouring peaks (prominence
+   rule; the thesis' first local minimum is the fallback, then Otsu). Pixels below the
+   threshold but above ``rescue_floor`` x threshold whose 900/800-nm ratio is below
+   ``rescue_ratio`` are kept (deeply shaded leaves: vegetation is flat from 800 to 900 nm,
+   soils rise). Under strong direct sun (cloudiness index ``CT < 0.90``) sunlit soil reaches
+   the 800-nm level of shaded leaves, so the plant pixels low in 800 nm are re-tested: blue
+   (BRF490 / BRF800 below its threshold) and / or green in RGB (Excess Red below its
+   threshold), ``strong_sun_combine`` choosing "any" (default: keeps brown damaged leaves,
+   which fail the colour test) or "all".
 2. Ears: the deep-learning ear mask when given (registered to the master); leaves =
    plant − ears.
-3. Sunny vs shady leaves: Otsu threshold on the 800-nm BRF of the leaf pixels, then a 3 × 3
-   median (majority of the leaf neighbours) on the sunny mask.
-4. Foliar damage: leaf pixels with ``NDVI = (R800 − R680) / (R800 + R680) < 0.73``, opened
-   by a 3 × 3 disk so the 1-px leaf rims (leaf / soil mixed pixels, low NDVI) do not count.
+3. Sunny vs shady leaves: Otsu threshold on log10 of the leaf pixels' BRF in a visible band
+   (490 nm; in the near-infrared, light scattered by the canopy makes shaded leaves as
+   bright as sunlit ones), then a 3 × 3 median (majority of the leaf neighbours).
+4. Foliar damage: leaf pixels with ``NDVI = (R800 − R680) / (R800 + R680)`` below 0.73
+   (sunny leaves) or ``damage_ndvi_shady`` (shady leaves, whose NDVI the near-infrared-rich
+   scattered light raises); optional morphological opening.
 
 Outputs follow the data contract: ``labels`` uint8 (0 soil, 1 leaf, 2 ear), ``sunlit`` and
 ``damage`` bool.
@@ -26,11 +32,21 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
 
 from phenofuse.segment.params import OrganParams
 from phenofuse.segment.plant import Threshold, excess_red, first_histogram_minimum
 
-__all__ = ["LABEL_EAR", "LABEL_LEAF", "LABEL_SOIL", "OrganMasks", "OrganParams", "organ_masks"]
+__all__ = [
+    "LABEL_EAR",
+    "LABEL_LEAF",
+    "LABEL_SOIL",
+    "OrganMasks",
+    "OrganParams",
+    "nir_valley",
+    "organ_masks",
+]
 
 LABEL_SOIL = 0
 LABEL_LEAF = 1
@@ -50,9 +66,11 @@ class OrganMasks:
     damage : numpy.ndarray
         bool H x W, damaged leaf pixels (a subset of the leaves).
     nir_threshold : Threshold
-        800-nm plant threshold (BRF) and how it was found.
+        800-nm plant threshold (BRF) and how it was found (``valley``, ``first_minimum``
+        or ``otsu_fallback``).
     sunlit_threshold : float
-        Otsu threshold on the 800-nm leaf BRF (NaN when too few leaf pixels).
+        Otsu threshold on the leaves' BRF in the sunlit band (BRF, not log; NaN when too
+        few leaf pixels).
     strong_sun_rule : bool
         Whether the blue / ExR soil tests were applied.
     qc : tuple of str
@@ -103,6 +121,66 @@ def _majority(mask: np.ndarray, valid: np.ndarray, size: int) -> np.ndarray:
     return out & valid
 
 
+def nir_valley(
+    nir: np.ndarray,
+    full_scale: float = 1.0,
+    search_range: tuple[float, float] = (0.03, 0.45),
+    bins: int = 256,
+    smoothing_bins: float = 3.0,
+    min_depth: float = 0.10,
+) -> Threshold:
+    """Soil / plant threshold of an 800-nm BRF map: the first prominent histogram valley.
+
+    The histogram over ``[0, full_scale]`` is smoothed (Gaussian, ``smoothing_bins``); for
+    each pair of consecutive local peaks the lowest bin between them is a valley, kept when
+    it lies in ``search_range`` and is at least ``min_depth`` (share of the lower of the two
+    peaks) below both. The threshold is the centre of the first kept valley's flat bottom.
+    Without such a valley the thesis' first local minimum in the range is used
+    (:func:`phenofuse.segment.plant.first_histogram_minimum`, Otsu when none).
+
+    Parameters
+    ----------
+    nir
+        H x W BRF at 800 nm (NaN ignored).
+    full_scale
+        Upper end of the histogram (BRF).
+    search_range
+        (low, high) BRF where the valley may lie.
+    bins, smoothing_bins
+        Histogram bins and smoothing (bins).
+    min_depth
+        Prominence rule, 0..1.
+
+    Returns
+    -------
+    Threshold
+        BRF threshold, ``method`` = ``valley``, ``first_minimum`` or ``otsu_fallback``.
+    """
+    values = np.asarray(nir, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        raise ValueError("no finite 800-nm pixel to threshold")
+    hist, edges = np.histogram(values, bins=bins, range=(0.0, float(full_scale)))
+    smooth = gaussian_filter1d(hist.astype(float), smoothing_bins) if smoothing_bins > 0 else hist
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    peaks, _ = find_peaks(np.r_[0.0, smooth, 0.0])
+    peaks = peaks - 1
+    lo, hi = search_range
+    for a, b in zip(peaks[:-1], peaks[1:], strict=True):
+        segment = smooth[a : b + 1]
+        i = int(np.argmin(segment)) + a
+        lower_peak = min(smooth[a], smooth[b])
+        if not lo <= centres[i] <= hi or lower_peak <= 0:
+            continue
+        if (lower_peak - smooth[i]) / lower_peak >= min_depth:
+            bottom = np.flatnonzero(segment <= smooth[i] * (1 + 1e-9) + 1e-12) + a
+            return Threshold(float(centres[int(round(bottom.mean()))]), "valley")
+    scale = 255.0 / full_scale
+    return first_histogram_minimum(
+        values, full_scale, (lo * scale, hi * scale), bins, smoothing_bins
+    )
+
+
 def organ_masks(
     brf: np.ndarray,
     band_nm: Sequence[float],
@@ -119,7 +197,7 @@ def organ_masks(
         float H x W x C BRF stack (NaN = no value), pages at ``band_nm``.
     band_nm
         Centre wavelength of each page (nm); 800 nm is required, 680 nm for damage, 490 nm
-        for the strong-sun rule.
+        for the strong-sun rule and the sunny / shady split, 900 nm for the dark-leaf rescue.
     params
         Thresholds and bands.
     cloudiness_index
@@ -148,28 +226,36 @@ def organ_masks(
     nir = stack[..., i_nir]
     shape = nir.shape
 
+    def page(wanted: float) -> np.ndarray | None:
+        i = _band_index(band_nm, wanted, p.band_tolerance_nm)
+        return None if i is None else stack[..., i]
+
     # 1. plant vs soil ------------------------------------------------------------------
-    scale = 255.0 / p.brf_full_scale
-    threshold = first_histogram_minimum(
+    threshold = nir_valley(
         nir,
         p.brf_full_scale,
-        (p.nir_search_range[0] * scale, p.nir_search_range[1] * scale),
+        (p.nir_search_range[0], p.nir_search_range[1]),
         p.histogram_bins,
         p.histogram_smoothing,
+        p.valley_min_depth,
     )
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):
         plant = nir > threshold.value
+        rescue = page(p.rescue_band_nm)
+        if p.rescue_ratio is not None and rescue is not None:
+            dark = ~plant & (nir > p.rescue_floor * threshold.value)
+            plant |= dark & (rescue / nir < p.rescue_ratio)
     strong = cloudiness_index is not None and bool(
         np.isfinite(cloudiness_index) and cloudiness_index < p.strong_sun_ct
     )
     applied = False
     if strong:
-        i_blue = _band_index(band_nm, p.blue_band_nm, p.band_tolerance_nm)
+        blue = page(p.blue_band_nm)
         tests: list[np.ndarray] = []
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"):
             low = plant & (nir < p.low_nir_brf)
-            if i_blue is not None:
-                tests.append(stack[..., i_blue] < p.blue_threshold_brf)
+            if blue is not None:
+                tests.append(blue / nir < p.blue_nir_ratio)
             else:
                 qc.append("strong_sun_rule_partial:no_blue")
             if rgb is not None:
@@ -195,26 +281,35 @@ def organ_masks(
     leaves = labels == LABEL_LEAF
 
     # 3. sunny vs shady leaves ------------------------------------------------------------
-    leaf_values = nir[leaves]
+    sun_page = page(p.sunlit_band_nm)
+    if sun_page is None:
+        qc.append(f"no_band:{p.sunlit_band_nm:g}:sunlit_from_nir")
+        sun_page = nir
+    with np.errstate(invalid="ignore", divide="ignore"):
+        log_sun = np.log10(np.where(sun_page > 0, sun_page, np.nan))
+    leaf_values = log_sun[leaves]
     leaf_values = leaf_values[np.isfinite(leaf_values)]
     if leaf_values.size >= p.min_leaf_pixels and np.ptp(leaf_values) > 0:
         from skimage.filters import threshold_otsu
 
-        t_sun = float(threshold_otsu(leaf_values))
+        t_log = float(threshold_otsu(leaf_values))
+        t_sun = float(10.0**t_log)
         with np.errstate(invalid="ignore"):
-            sunlit = _majority(leaves & (nir > t_sun), leaves, p.sunlit_median_size)
+            sunlit = _majority(leaves & (log_sun > t_log), leaves, p.sunlit_median_size)
     else:
         t_sun = float("nan")
         sunlit = np.zeros(shape, bool)
         qc.append("too_few_leaf_pixels")
 
     # 4. foliar damage --------------------------------------------------------------------
-    i_red = _band_index(band_nm, p.red_band_nm, p.band_tolerance_nm)
-    if i_red is not None:
-        red = stack[..., i_red]
+    red = page(p.red_band_nm)
+    if red is not None:
+        shady_t = p.damage_ndvi if p.damage_ndvi_shady is None else p.damage_ndvi_shady
+        if not np.isfinite(t_sun):
+            shady_t = p.damage_ndvi
         with np.errstate(invalid="ignore", divide="ignore"):
             ndvi = (nir - red) / (nir + red)
-            damage = leaves & (ndvi < p.damage_ndvi)
+            damage = leaves & (ndvi < np.where(sunlit, p.damage_ndvi, shady_t))
         if p.damage_opening_px > 0:
             r = p.damage_opening_px
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))

@@ -1,4 +1,9 @@
-"""Parameters of the organ masks (``[organs]``, SPEC §5 and §6)."""
+"""Parameters of the organ masks (``[organs]``, SPEC §5 and §6).
+
+Defaults were checked on the phenofuse simulator (``tests/radiometry/test_simulated.py``,
+``docs/radiometry.md``): sunny and overcast captures from BBCH 32 to 85, with and without
+fungicide.
+"""
 
 from __future__ import annotations
 
@@ -22,9 +27,9 @@ class OrganParams(Section):
         1.0, description="The 800-nm histogram spans BRF [0, brf_full_scale]", gt=0
     )
     nir_search_range: list[float] = field(
-        default_factory=lambda: [0.12, 0.45],
-        description="BRF range where the first local minimum of the 800-nm histogram is "
-        "searched (Otsu when none)",
+        default_factory=lambda: [0.03, 0.45],
+        description="BRF range where the soil / plant valley of the 800-nm histogram may lie "
+        "(shaded soil under a canopy reaches down to ~0.06)",
         min_length=2,
         max_length=2,
     )
@@ -34,6 +39,32 @@ class OrganParams(Section):
         description="Gaussian smoothing of the histogram (hides shallow dips inside the soil mode)",
         unit="bins",
         ge=0,
+    )
+    valley_min_depth: float = field(
+        0.10,
+        description="Prominence rule: the plant threshold is the first valley of the smoothed "
+        "800-nm histogram at least this much (share of the lower neighbouring peak) below both "
+        "neighbouring peaks; shallower dips (texture, shade inside the leaf mode) are skipped",
+        ge=0,
+        le=1,
+    )
+    rescue_band_nm: float = field(
+        900.0,
+        description="Band of the dark-leaf rescue test (leaves are flat from 800 to 900 nm, "
+        "soils rise)",
+        unit="nm",
+    )
+    rescue_ratio: float | None = field(
+        0.985,
+        description="Pixels below the 800-nm threshold (but above rescue_floor x threshold) "
+        "with BRF900 / BRF800 below this are plant (deeply shaded leaves); None = no rescue",
+        gt=0,
+    )
+    rescue_floor: float = field(
+        0.5,
+        description="Share of the 800-nm threshold below which no pixel is rescued",
+        ge=0,
+        le=1,
     )
     strong_sun_ct: float = field(
         0.90,
@@ -48,10 +79,11 @@ class OrganParams(Section):
         "re-tested with the blue band and ExR (sunlit soil looks like shaded leaves)",
         ge=0,
     )
-    blue_threshold_brf: float = field(
-        0.04,
-        description="Re-tested pixels pass the blue test when their 490-nm BRF is below this "
-        "(shaded leaves ~0.02, sunlit soil ~0.09)",
+    blue_nir_ratio: float = field(
+        0.28,
+        description="Re-tested pixels pass the blue test when BRF490 / BRF800 is below this "
+        "(sunlit soil 0.30-0.42, leaves, stems and damaged tissue below 0.22; a ratio, so "
+        "shade does not move it)",
         ge=0,
     )
     exr_threshold: float = field(
@@ -64,7 +96,14 @@ class OrganParams(Section):
     strong_sun_combine: Literal["any", "all"] = field(
         "any",
         description="Re-tested pixels stay plant when they pass any of the blue / ExR tests "
-        "(keeps shaded, brown damaged leaves) or all of them (stricter on dark soils)",
+        "(keeps brown damaged leaves, which fail the colour test) or all of them (stricter)",
+    )
+    sunlit_band_nm: float = field(
+        490.0,
+        description="Band of the sunny / shady split (Otsu on log10 BRF of the leaf pixels): "
+        "a visible band, where little light is scattered into the shade (at 800 nm shaded "
+        "leaves get multiply scattered light and overlap sunlit ones)",
+        unit="nm",
     )
     sunlit_median_size: int = field(
         3,
@@ -76,15 +115,25 @@ class OrganParams(Section):
         100, description="Fewest leaf pixels for the Otsu sunny / shady split", unit="px", ge=2
     )
     damage_opening_px: int = field(
-        1,
-        description="Radius of the morphological opening of the damage mask: removes the "
-        "1-px rims where leaf / soil mixed pixels have a low NDVI; 0 = none",
+        0,
+        description="Radius of a morphological opening of the damage mask (removes 1-px "
+        "leaf / soil mixed rims at full resolution; at reduced resolution it also removes "
+        "real lesions); 0 = none",
         unit="px",
         ge=0,
     )
     damage_ndvi: float = field(
         0.73,
-        description="Leaf pixels with NDVI below this are damaged (thesis Ch. VIII)",
+        description="Sunny (and all, when no split) leaf pixels with NDVI below this are "
+        "damaged (thesis Ch. VIII)",
+        ge=-1,
+        le=1,
+    )
+    damage_ndvi_shady: float | None = field(
+        0.88,
+        description="NDVI threshold of the shady leaves: light scattered by the canopy is "
+        "rich in near-infrared, so shade raises NDVI (green 0.90-0.99, damaged 0.68-0.94); "
+        "None = damage_ndvi",
         ge=-1,
         le=1,
     )
