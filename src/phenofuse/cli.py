@@ -28,6 +28,11 @@ ears_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(ears_app, name="ears")
+calibrate_app = typer.Typer(
+    help="Build the rig's calibration (rig.toml, DDTM, response curves) from target images.",
+    no_args_is_help=True,
+)
+app.add_typer(calibrate_app, name="calibrate")
 
 out = Console()
 err = Console(stderr=True)
@@ -240,11 +245,13 @@ def ears_evaluate(
 
 def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
+    from phenofuse.calibrate.cli_ddtm import ddtm
     from phenofuse.report.cli import report
     from phenofuse.simulate.cli import simulate
 
     app.command("simulate")(simulate)
     app.command("report")(report)
+    calibrate_app.command("ddtm")(ddtm)
 
 
 _register_stage_commands()

@@ -16,6 +16,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
+from phenofuse.calibrate.cli_ddtm import load_ddtm
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
 from phenofuse.ears import EarModelError, EarParams, ears_capture, make_detector
 from phenofuse.geometry import rig_cameras
@@ -271,6 +272,17 @@ def _left_depth_to_master(depth_left: np.ndarray, left, master, params) -> np.nd
     return depth_from_points(points, master, params)
 
 
+_DDTM: dict[str, dict] = {}
+
+
+def _ddtm_models(rig) -> dict:
+    """Target-calibrated DDTM models of the rig (``rig.toml`` ``ddtm``), read once."""
+    key = f"{rig.source}:{rig.ddtm}"
+    if key not in _DDTM:
+        _DDTM[key] = load_ddtm(rig)
+    return _DDTM[key]
+
+
 def register_step(ctx: StepContext) -> StepOutput:
     """Align every slave onto the master, crop to the common zone (SPEC §4).
 
@@ -310,6 +322,7 @@ def register_step(ctx: StepContext) -> StepOutput:
         p,
         depth=depth,
         master_name=master,
+        ddtm=_ddtm_models(rig),
         kinds=kinds,
         full_scale=full_scale,
     )

@@ -1,0 +1,97 @@
+"""End to end on the digital twin: simulate a small campaign, run every step, compare with truth.
+
+Stage accuracy is tested (tighter) by each stage's own tests; here the point is that the
+stages are wired correctly: frames, units, band order, the panel correction, the registration
+crop — a mistake in any of them moves these numbers far outside the tolerances.
+"""
+
+from __future__ import annotations
+
+import json
+
+import duckdb
+import pandas as pd
+import pytest
+import tifffile
+
+from phenofuse.pipeline.runner import run_campaign
+from phenofuse.simulate import simulate_campaign
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sim") / "campaign"
+    campaign = simulate_campaign(
+        folder,
+        "small",
+        seed=1,
+        resolution_scale=0.1,
+        captures_per_plot=1,
+        stages_bbch=[65.0],
+        treatments=[[60, 60, 60]],
+        fungicide=["32-39-65"],
+        cloudiness_per_date=[0.0],
+    )
+    summary = run_campaign(campaign, workers=1, progress=False, report=False)
+    return folder, summary
+
+
+def _canopy(folder):
+    captures = pd.read_csv(folder / "captures.csv", dtype=str, keep_default_na=False)
+    return captures[captures.kind == "canopy"].capture_id.tolist()
+
+
+def test_every_step_runs(run):
+    folder, summary = run
+    con = duckdb.connect(str(summary.output_dir / "results.duckdb"), read_only=True)
+    errors = con.execute("SELECT capture_id, step, reason FROM qc WHERE severity = 'error'").df()
+    assert errors.empty, errors
+    steps = {s.step for r in summary.results for s in r.steps if s.status == "ok"}
+    assert {"stereo", "register", "plant", "panel", "brf", "organs", "traits"} <= steps
+    for cid in _canopy(folder):
+        frame = json.loads((summary.output_dir / "captures" / cid / "frame.json").read_text())
+        assert frame["reference"] == "ms800"
+        assert frame["band_nm"] == [490, 550, 680, 720, 800, 900]
+
+
+def test_image_reflectance_matches_truth(run):
+    folder, summary = run
+    traits = pd.read_parquet(summary.output_dir / "traits.parquet")
+    for cid in _canopy(folder):
+        truth = json.loads((folder / "truth" / cid / "summary.json").read_text())
+        t = traits[(traits.capture_id == cid) & (traits.organ == "image")].set_index("trait")
+        for band in (490, 550, 680, 720, 800, 900):
+            measured, true = t.loc[f"brf_{band}", "value"], truth["brf"][str(band)]["image"]
+            # medians over the (cropped) master frame vs the simulator's truth over the full
+            # frame: within 5 % relative, or 0.003 absolute for the dark visible bands
+            assert abs(measured - true) <= max(0.05 * true, 0.003), (band, measured, true)
+        ndvi = t.loc["ndvi", "value"]
+        assert ndvi == pytest.approx(truth["indices"]["image"]["ndvi"], abs=0.03)
+
+
+def test_registration_and_masks_are_consistent(run):
+    folder, summary = run
+    traits = pd.read_parquet(summary.output_dir / "traits.parquet")
+    for cid in _canopy(folder):
+        t = traits[traits.capture_id == cid].set_index(["organ", "trait"])
+        # 900 nm plant pixels that are not plant at 800 nm (SPEC §4): thesis 7-12 %
+        assert t.loc[("plant", "plant_mask_error"), "value"] < 10.0
+        truth = json.loads((folder / "truth" / cid / "summary.json").read_text())
+        assert t.loc[("image", "plant_ratio"), "value"] == pytest.approx(
+            truth["ratio_plant"], abs=0.12
+        )
+        # every raster of the capture is in the frame of frame.json (the cropped master)
+        folder_c = summary.output_dir / "captures" / cid
+        x0, y0, x1, y1 = json.loads((folder_c / "frame.json").read_text())["crop"]
+        for name in (
+            "labels",
+            "sunlit",
+            "damage",
+            "brf",
+            "aligned_ms900",
+            "aligned_thermal",
+            "depth",
+            "height",
+        ):
+            shape = tifffile.imread(folder_c / f"{name}.tif").shape
+            assert (y1 - y0, x1 - x0) in (shape[:2], shape[-2:]), (name, shape)
