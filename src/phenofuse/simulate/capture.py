@@ -15,8 +15,11 @@ the 99.5th percentile of the noise-free DN at ``target_dn_fraction`` of full sca
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from phenofuse.config import CameraConfig, RigConfig
@@ -29,6 +32,7 @@ from phenofuse.simulate.render import (
     ThermalInputs,
     Tracer,
     apparent_temperature,
+    face_uv_table,
     render_camera,
     sky_volume,
 )
@@ -148,6 +152,19 @@ class CaptureResult:
     rig: RigConfig = field(repr=False)
 
 
+def _workers() -> int:
+    """Worker threads of a capture: the CPUs this process may use, at most 4."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(n, 4))
+
+
+def _pixels(cam: CameraConfig) -> int:
+    return cam.width * cam.height * (3 if cam.kind == "rgb" else 1)
+
+
 def render_rig(
     rig: RigConfig,
     scene: sc.Scene,
@@ -164,7 +181,12 @@ def render_rig(
     """Render every camera of a rig (or ``sensors``) and apply the sensor model.
 
     The cameras of a trigger group (RGB pair, multispectral array, thermal) see the scene at
-    ``t0 + time_skew_s[group]``; the wind sway moves the leaves between groups.
+    ``t0 + time_skew_s[group]``; the wind sway moves the leaves between groups.  One Embree
+    scene is built per distinct trigger time and shared by the group's cameras and their
+    shadow rays; cameras, sensor models and correspondences run on worker threads (Embree
+    and numpy release the GIL).  The sensor noise of each camera comes from its own
+    generator seeded from ``rng`` in rig order, so the result does not depend on the
+    scheduling.
     """
     names = [n for n in rig.cameras if sensors is None or n in sensors]
     cams = {n: PinholeCamera.from_config(n, rig.cameras[n]) for n in names}
@@ -176,18 +198,28 @@ def render_rig(
         t = t0 + float(sensor.time_skew_s.get(group_of(rig.cameras[n].kind), 0.0))
         times[n] = t
         groups.setdefault(t, []).append(n)
-    rest_tracer = Tracer(scene.vertices, scene.faces)
-    sky = sky_volume(rest_tracer, scene, light_params.sky_grid_m, light_params.sky_rays)
     leaf_noise = rng.normal(0, 0.3, max(len(scene.leaf_length), 1))
-    renders: dict[str, CameraRender] = {}
-    positions_by_time = {}
-    for t, members in groups.items():
-        pos = scene.positions_at(t)
-        positions_by_time[t] = pos
-        tracer = rest_tracer if pos is scene.vertices else Tracer(pos, scene.faces)
-        normals = scene.face_normals(pos)
-        for n in members:
-            renders[n] = render_camera(
+    cam_rngs = {
+        n: np.random.default_rng(s)
+        for n, s in zip(names, rng.integers(0, 2**63, len(names)), strict=True)
+    }
+    with ThreadPoolExecutor(_workers()) as pool:
+        rest_tracer = Tracer(scene.vertices, scene.faces)
+        geometry = {}  # trigger time -> future of (positions, tracer, normals)
+
+        def build(t):
+            pos = scene.positions_at(t)
+            tracer = rest_tracer if pos is scene.vertices else Tracer(pos, scene.faces)
+            return pos, tracer, scene.face_normals(pos).astype(np.float32)
+
+        for t in groups:  # displaced scenes build while the rest ones render
+            geometry[t] = pool.submit(build, t)
+        face_uv = face_uv_table(scene)
+        sky = sky_volume(rest_tracer, scene, light_params.sky_grid_m, light_params.sky_rays, pool)
+
+        def render(n):
+            pos, tracer, normals = geometry[times[n]].result()
+            return render_camera(
                 cams[n],
                 scene,
                 tracer,
@@ -201,62 +233,76 @@ def render_rig(
                 light_params.canopy_scattering,
                 sensor.distortion,
                 leaf_noise,
+                face_uv,
             )
-    images, exposures, e_band, ideal = {}, {}, {}, {}
-    stereo_exposure = None
-    for n in names:
-        cfg = rig.cameras[n]
-        r = renders[n]
-        if cfg.kind == "thermal":
-            env = (
-                r.sky_view * thermal.sky_temperature_c
-                + (1 - r.sky_view) * thermal.air_temperature_c
-            )
-            app = apparent_temperature(r.temperature, r.emissivity, env, cfg.emissivity)
-            app = app + rng.normal(0, sensor.thermal_netd_k, app.shape)
-            images[n] = app.astype(np.float32)
-            exposures[n] = None
-            continue
-        eb = band_irradiance(cfg, glob)
-        e_band[n] = eb
-        if cfg.kind == "rgb" and stereo_exposure is not None:
-            t_exp = stereo_exposure
-        else:
-            t_exp = auto_exposure(r.reflectance, eb, cfg, sensor.target_dn_fraction)
-            if cfg.kind == "rgb":
-                stereo_exposure = t_exp
-        exposures[n] = t_exp
-        images[n], ideal[n] = digitise(r.reflectance, eb, t_exp, cfg, sensor, rng)
 
-    corr, vis = {}, {}
-    master = rig.reference if rig.reference in renders else None
-    if correspondence and master is not None:
-        m = renders[master]
-        hit = m.face >= 0
-        f = np.where(hit, m.face, 0).ravel()
-        bu, bv = m.bary[..., 0].ravel(), m.bary[..., 1].ravel()
+        order = sorted(names, key=lambda n: -_pixels(rig.cameras[n]))
+        futures = {n: pool.submit(render, n) for n in order}
+        renders: dict[str, CameraRender] = {n: futures[n].result() for n in names}
+        positions_by_time = {t: g.result()[0] for t, g in geometry.items()}
+
+        # exposures in rig order (the stereo pair shares the first RGB camera's exposure)
+        exposures, e_band = {}, {}
+        stereo_exposure = None
         for n in names:
-            if n == master:
+            cfg = rig.cameras[n]
+            if cfg.kind == "thermal":
+                exposures[n] = None
                 continue
-            pos = positions_by_time[times[n]]
+            eb = band_irradiance(cfg, glob)
+            e_band[n] = eb
+            if cfg.kind == "rgb" and stereo_exposure is not None:
+                t_exp = stereo_exposure
+            else:
+                t_exp = auto_exposure(renders[n].reflectance, eb, cfg, sensor.target_dn_fraction)
+                if cfg.kind == "rgb":
+                    stereo_exposure = t_exp
+            exposures[n] = t_exp
+
+        def develop(n):
+            cfg = rig.cameras[n]
+            r = renders[n]
+            if cfg.kind == "thermal":
+                env = (
+                    r.sky_view * thermal.sky_temperature_c
+                    + (1 - r.sky_view) * thermal.air_temperature_c
+                )
+                app = apparent_temperature(r.temperature, r.emissivity, env, cfg.emissivity)
+                app = app + cam_rngs[n].normal(0, sensor.thermal_netd_k, app.shape)
+                return app.astype(np.float32), None
+            return digitise(r.reflectance, e_band[n], exposures[n], cfg, sensor, cam_rngs[n])
+
+        developed = {n: pool.submit(develop, n) for n in order}
+
+        corr, vis = {}, {}
+        master = rig.reference if rig.reference in renders else None
+        if correspondence and master is not None:
+            m = renders[master]
+            hit = (m.face >= 0).ravel()
+            f = np.where(hit, m.face.ravel(), 0)
             fv = scene.faces[f]
-            X = (
-                (1 - bu - bv)[:, None] * pos[fv[:, 0]]
-                + bu[:, None] * pos[fv[:, 1]]
-                + bv[:, None] * pos[fv[:, 2]]
-            )
-            xy = cams[n].project(X.astype(float), distort=sensor.distortion)
-            xy[~hit.ravel()] = np.nan
-            xi = np.round(xy[:, 0])
-            yi = np.round(xy[:, 1])
-            inside = (xi >= 0) & (yi >= 0) & (xi < cams[n].width) & (yi < cams[n].height)
-            v = np.zeros(len(f), bool)
-            ii = np.flatnonzero(inside)
-            zs = cams[n].to_camera(X[ii])[:, 2]
-            zr = renders[n].depth[yi[ii].astype(int), xi[ii].astype(int)]
-            v[ii] = np.abs(zr - zs) < 0.005
-            corr[n] = xy.reshape(m.face.shape + (2,)).astype(np.float32)
-            vis[n] = v.reshape(m.face.shape)
+            bu, bv = m.bary[..., 0].ravel()[:, None], m.bary[..., 1].ravel()[:, None]
+
+            def surface_point(pos):
+                return (1 - bu - bv) * pos[fv[:, 0]] + bu * pos[fv[:, 1]] + bv * pos[fv[:, 2]]
+
+            points = {t: pool.submit(surface_point, pos) for t, pos in positions_by_time.items()}
+
+            def match(n):
+                X = points[times[n]].result()
+                return _correspond(cams[n], renders[n].depth, X, hit, sensor.distortion)
+
+            slaves = [n for n in names if n != master]
+            matched = {n: pool.submit(match, n) for n in slaves}
+            for n in slaves:
+                xy, v = matched[n].result()
+                corr[n] = xy.reshape(m.face.shape + (2,))
+                vis[n] = v.reshape(m.face.shape)
+        images, ideal = {}, {}
+        for n in names:
+            images[n], dn = developed[n].result()
+            if dn is not None:
+                ideal[n] = dn
     return CaptureResult(
         images=images,
         exposures=exposures,
@@ -272,6 +318,39 @@ def render_rig(
         scene=scene,
         rig=rig,
     )
+
+
+def _correspond(
+    cam: PinholeCamera, depth: np.ndarray, X: np.ndarray, hit: np.ndarray, distort: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Slave pixel (N, 2) float32 of master surface points X (N, 3) and their visibility.
+
+    A point is visible when it projects inside the slave image and the slave's own first
+    hit at the rounded pixel lies within 5 mm (camera z) of it.
+    """
+    pc = (X - cam.C.astype(np.float32)) @ cam.R.astype(np.float32)
+    xy = np.full((len(X), 2), np.nan, np.float32)
+    front = hit & (pc[:, 2] > 1e-9)
+    if distort and cam.has_distortion:
+        fr = np.flatnonzero(front)
+        px, _ = cv2.projectPoints(
+            pc[fr].astype(float).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist
+        )
+        xy[fr] = px.reshape(-1, 2)
+    else:
+        K = cam.K
+        z = np.where(front, pc[:, 2], np.float32(1.0))
+        xy[:, 0] = np.where(front, np.float32(K[0, 0]) * pc[:, 0] / z + np.float32(K[0, 2]), np.nan)
+        xy[:, 1] = np.where(front, np.float32(K[1, 1]) * pc[:, 1] / z + np.float32(K[1, 2]), np.nan)
+    H, W = depth.shape
+    with np.errstate(invalid="ignore"):
+        xi = np.round(xy[:, 0])
+        yi = np.round(xy[:, 1])
+        ii = np.flatnonzero((xi >= 0) & (yi >= 0) & (xi < W) & (yi < H))
+    v = np.zeros(len(X), bool)
+    zr = depth[yi[ii].astype(np.intp), xi[ii].astype(np.intp)]
+    v[ii] = np.abs(zr - pc[ii, 2]) < 0.005
+    return xy, v
 
 
 def scene_extent(

@@ -27,7 +27,7 @@ its trilinear interpolation.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,12 +38,16 @@ from phenofuse.simulate import scene as sc
 from phenofuse.simulate.light import Light
 
 TARGET = 5  # organ code of flat textured targets (panel, chessboard, disk plate)
-_THREADS = 2
-_CHUNK = 262144
+#: rays per Embree call when a query is split over worker threads
+_CHUNK = 131072
 
 
 class Tracer:
-    """Embree scene of a triangle mesh with threaded first-hit and occlusion queries.
+    """Embree scene of a triangle mesh: batched first-hit and occlusion queries.
+
+    Every query is one call of ``embreex.rtcore_scene.EmbreeScene.run`` on contiguous
+    float32 arrays (Embree releases the GIL); a query given an executor is split into chunks
+    run on its worker threads (never pass the executor a query itself runs on).
 
     Parameters
     ----------
@@ -65,13 +69,23 @@ class Tracer:
         )
         self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32))  # commit
 
-    def _chunks(self, n: int):
-        return [(i, min(i + _CHUNK, n)) for i in range(0, n, _CHUNK)]
+    @staticmethod
+    def _map(job, n: int, pool: Executor | None) -> None:
+        if pool is None or n <= _CHUNK:
+            job((0, n))
+        else:
+            list(pool.map(job, [(i, min(i + _CHUNK, n)) for i in range(0, n, _CHUNK)]))
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
-        """First hits of rays: (face id or -1, distance t, barycentric u, barycentric v)."""
-        o = np.ascontiguousarray(np.broadcast_to(origins, directions.shape), np.float32)
+    def intersect(
+        self, origins: np.ndarray, directions: np.ndarray, pool: Executor | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """First hits of rays: (face id or -1, distance t, barycentric u, barycentric v).
+
+        ``origins`` is (N, 3) or a single (3,) origin shared by every ray (not copied).
+        """
         d = np.ascontiguousarray(directions, np.float32)
+        o = np.asarray(origins, np.float32)
+        o = np.broadcast_to(o, d.shape) if o.ndim == 1 else np.ascontiguousarray(o)
         n = len(d)
         prim = np.empty(n, np.int32)
         tfar = np.empty(n, np.float32)
@@ -83,14 +97,19 @@ class Tracer:
             r = self._scene.run(o[a:b], d[a:b], output=1)
             prim[a:b], tfar[a:b], u[a:b], v[a:b] = r["primID"], r["tfar"], r["u"], r["v"]
 
-        with ThreadPoolExecutor(_THREADS) as ex:
-            list(ex.map(job, self._chunks(n)))
+        self._map(job, n, pool)
         return prim, tfar, u, v
 
-    def occluded(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """True where a ray hits anything (shadow / visibility test)."""
+    def occluded(
+        self, origins: np.ndarray, directions: np.ndarray, pool: Executor | None = None
+    ) -> np.ndarray:
+        """True where a ray hits anything (shadow / visibility test).
+
+        ``directions`` is (N, 3) or a single (3,) direction shared by every ray.
+        """
         o = np.ascontiguousarray(origins, np.float32)
-        d = np.ascontiguousarray(np.broadcast_to(directions, o.shape), np.float32)
+        d = np.asarray(directions, np.float32)
+        d = np.broadcast_to(d.reshape(-1), o.shape) if d.size == 3 else np.ascontiguousarray(d)
         n = len(o)
         out = np.empty(n, bool)
 
@@ -98,8 +117,7 @@ class Tracer:
             a, b = span
             out[a:b] = self._scene.run(o[a:b], d[a:b], query="OCCLUDED") != -1
 
-        with ThreadPoolExecutor(_THREADS) as ex:
-            list(ex.map(job, self._chunks(n)))
+        self._map(job, n, pool)
         return out
 
 
@@ -134,7 +152,9 @@ class SkyVolume:
         return np.clip(map_coordinates(self.values, coords, order=1, mode="nearest"), 0, 1)
 
 
-def sky_volume(tracer: Tracer, scene: sc.Scene, step: float, rays: int) -> SkyVolume:
+def sky_volume(
+    tracer: Tracer, scene: sc.Scene, step: float, rays: int, pool: Executor | None = None
+) -> SkyVolume:
     """Sky visibility volume of a scene from its canopy top down to the soil."""
     x0, x1, y0, y1 = scene.extent
     top = float(np.max(scene.camera_height - scene.vertices[:, 2])) + 0.02
@@ -145,7 +165,7 @@ def sky_volume(tracer: Tracer, scene: sc.Scene, step: float, rays: int) -> SkyVo
     hh, yy, xx = np.meshgrid(hs, ys, xs, indexing="ij")
     pts = np.stack([xx.ravel(), yy.ravel(), scene.camera_height - hh.ravel()], 1)
     dirs = hemisphere_directions(rays)
-    occ = tracer.occluded(np.repeat(pts, rays, 0), np.tile(dirs, (len(pts), 1)))
+    occ = tracer.occluded(np.repeat(pts, rays, 0), np.tile(dirs, (len(pts), 1)), pool)
     vis = 1.0 - occ.reshape(len(pts), rays).mean(1)
     return SkyVolume(
         vis.reshape(hh.shape).astype(np.float32), x0, y0, hs[0], step, hstep, scene.camera_height
@@ -244,6 +264,54 @@ def _leaf_material(scene: sc.Scene, face: np.ndarray, uv: np.ndarray, base_mat: 
     return mat, senescent | lesion
 
 
+def camera_rays(cam: PinholeCamera, distort: bool) -> np.ndarray:
+    """Unit viewing directions (H*W, 3) float32 of every pixel centre, rig frame, row-major.
+
+    Same geometry as :meth:`phenofuse.geometry.PinholeCamera.rays` of
+    :meth:`~phenofuse.geometry.PinholeCamera.pixel_grid` (lens distortion through OpenCV
+    when ``distort``), evaluated separably in float32 for the distortion-free case.
+    """
+    if distort and cam.has_distortion:
+        return cam.rays(cam.pixel_grid(), undistort=True).astype(np.float32)
+    H, W = cam.height, cam.width
+    K = cam.K
+    a = ((np.arange(W) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :]
+    b = ((np.arange(H) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None]
+    inv = 1.0 / np.sqrt(a * a + b * b + np.float32(1.0))  # (H, W)
+    R = cam.R.astype(np.float32)
+    out = np.empty((H, W, 3), np.float32)
+    for k in range(3):
+        np.multiply(R[k, 0] * a + R[k, 1] * b + R[k, 2], inv, out=out[..., k])
+    return out.reshape(-1, 3)
+
+
+def face_uv_table(scene: sc.Scene) -> np.ndarray:
+    """(F, 3, 2) float32 per face: uv of its vertex 0 and the uv edges to vertices 1 and 2.
+
+    ``uv = t[0] + u t[1] + v t[2]`` at barycentric (u, v): the same interpolation as
+    ``(1 - u - v) uv0 + u uv1 + v uv2``, from one row gather per hit.
+    """
+    tri = scene.vertex_uv[scene.faces]
+    return np.stack([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]], 1).astype(np.float32)
+
+
+def _material_tables(cl: ChannelLight, canopy_scattering: float) -> tuple[np.ndarray, ...]:
+    """Per-material, per-channel coefficients (M, C) of the shading formula divided by E_glob.
+
+    ``rho_eff = tex (A cpos + Cd Vp + E (1 - V)) + B cneg + D Vm + F (1 - V)`` with
+    ``Vp = V (1 + n_up) / 2``, ``Vm = V (1 - n_up) / 2`` (module docstring).
+    """
+    eg = np.where(cl.e_glob > 0, cl.e_glob, 1.0)
+    amb = canopy_scattering * cl.omega * cl.e_glob / eg
+    A = cl.rho_dir * cl.e_dir / eg
+    B = cl.tau_dir * cl.e_dir / eg
+    Cd = cl.rho_dif * cl.e_dif / eg
+    D = cl.tau_dif * cl.e_dif / eg
+    E = cl.rho_dif * amb
+    F = cl.tau_dif * amb
+    return tuple(x.astype(np.float32) for x in (A, B, Cd, D, E, F))
+
+
 def render_camera(
     cam: PinholeCamera,
     scene: sc.Scene,
@@ -258,98 +326,177 @@ def render_camera(
     canopy_scattering: float,
     distort: bool,
     leaf_temp_noise: np.ndarray,
+    face_uv: np.ndarray | None = None,
 ) -> CameraRender:
-    """Render one camera: exact first hits, shadow rays, shading and organ temperatures."""
+    """Render one camera: exact first hits, shadow rays, shading and organ temperatures.
+
+    Parameters
+    ----------
+    cam
+        The camera (rig frame).
+    scene
+        Scene tables (organs, materials, leaf coordinates, optics).
+    tracer
+        Embree scene of ``positions`` (the vertices at this camera's trigger time).
+    positions
+        (V, 3) vertex positions the tracer was built from (m).
+    normals
+        (F, 3) unit face normals of ``positions``.
+    sky
+        Sky-visibility volume.
+    light
+        Sun and sky spectra.
+    sun_rig
+        Unit vector towards the sun (rig frame).
+    weights
+        (C, L) spectral channel weights of the camera.
+    thermal
+        Inputs of the organ temperature model.
+    canopy_scattering
+        ``LightParams.canopy_scattering``.
+    distort
+        Cast rays through the lens distortion of the camera.
+    leaf_temp_noise
+        (NL,) per-leaf temperature offsets (K).
+    face_uv
+        :func:`face_uv_table` of the scene (computed when None).
+
+    Returns
+    -------
+    CameraRender
+        Noise-free truth rasters (H x W).
+    """
     H, W = cam.height, cam.width
-    pix = cam.pixel_grid()
-    dirs = cam.rays(pix, undistort=distort).astype(np.float32)
-    face, t, bu, bv = tracer.intersect(cam.C.astype(np.float32)[None, :], dirs)
+    f32 = np.float32
+    dirs = camera_rays(cam, distort)
+    C = cam.C.astype(f32)
+    face, t, bu, bv = tracer.intersect(C, dirs)
     hit = face >= 0
+    all_hit = bool(hit.all())
     n = len(face)
-    f = np.where(hit, face, 0)
-    pts = cam.C[None, :] + dirs * t[:, None]
-    nrm = normals[f].copy()
-    flip = np.sum(nrm * dirs, 1) > 0
-    nrm[flip] *= -1
-    cos_i = nrm @ sun_rig
-    sun_up = sun_rig[2] < 0
+    if not all_hit:
+        t = np.where(hit, t, f32(0.0))
+    f = face if all_hit else np.where(hit, face, 0)
+    pts = dirs * t[:, None]
+    pts += C
+    nrm = normals[f]
+    nrm *= np.where(np.einsum("ij,ij->i", nrm, dirs) > 0, f32(-1.0), f32(1.0))[:, None]
+    sun = sun_rig.astype(f32)
+    cos_i = nrm @ sun
     lit = np.zeros(n, bool)
-    if sun_up:
-        side = np.where(cos_i >= 0, 1.0, -1.0)[:, None]
-        origin = pts + side * nrm * 2e-4
-        sel = np.flatnonzero(hit)
-        lit[sel] = ~tracer.occluded(origin[sel], sun_rig.astype(np.float32)[None, :])
+    if sun_rig[2] < 0:  # sun above the horizon
+        side = np.where(cos_i >= 0, f32(2e-4), f32(-2e-4))
+        origin = nrm * side[:, None]
+        origin += pts
+        if all_hit:
+            lit = ~tracer.occluded(origin, sun)
+        else:
+            sel = np.flatnonzero(hit)
+            lit[sel] = ~tracer.occluded(origin[sel], sun)
     # sky visibility sampled one volume cell off the surface, on the viewed side
-    V = np.where(hit, sky(pts + nrm * (sky.hstep + 0.005)), 0.0)
+    probe = nrm * f32(sky.hstep + 0.005)
+    probe += pts
+    V = sky(probe).astype(f32)
+    del probe
+    if not all_hit:
+        V[~hit] = 0.0
     organ = scene.face_organ[f]
-    mat = scene.face_material[f].astype(np.int64)
-    fv = scene.faces[f]
-    uv = (
-        (1 - bu - bv)[:, None] * scene.vertex_uv[fv[:, 0]]
-        + bu[:, None] * scene.vertex_uv[fv[:, 1]]
-        + bv[:, None] * scene.vertex_uv[fv[:, 2]]
-    )
+    mat = scene.face_material[f].astype(np.intp)
     labels = organ.copy()
-    is_leaf = hit & (organ == sc.LEAF)
-    if np.any(is_leaf):
-        m2, dmg = _leaf_material(scene, f[is_leaf], uv[is_leaf], mat[is_leaf])
-        mat[is_leaf] = m2
-        labels[np.flatnonzero(is_leaf)[dmg]] = sc.DAMAGED
+    is_leaf = organ == sc.LEAF
+    is_target = organ == TARGET
+    if not all_hit:
+        is_leaf &= hit
+        is_target &= hit
+    need_uv = np.flatnonzero(is_leaf | is_target)
+    uv = np.zeros((n, 2), f32) if need_uv.size else None
+    if need_uv.size:
+        if face_uv is None:
+            face_uv = face_uv_table(scene)
+        fu = face_uv[f[need_uv]]  # (k, 3, 2): uv of vertex 0, then edges to vertices 1, 2
+        uv[need_uv] = fu[:, 0] + bu[need_uv, None] * fu[:, 1] + bv[need_uv, None] * fu[:, 2]
+    li = np.flatnonzero(is_leaf)
+    if li.size:
+        m2, dmg = _leaf_material(scene, f[li], uv[li], mat[li])
+        mat[li] = m2
+        labels[li[dmg]] = sc.DAMAGED
     target_temp = None
-    is_target = hit & (organ == TARGET)
-    if np.any(is_target) and scene.texture is not None:
-        tm, target_temp = scene.texture.lookup(uv[is_target])
-        mat[is_target] = tm
+    ti = np.flatnonzero(is_target)
+    if ti.size and scene.texture is not None:
+        tm, target_temp = scene.texture.lookup(uv[ti])
+        mat[ti] = tm
     cl = channel_light(weights, light, scene)
+    A, B, Cd, D, E, F = _material_tables(cl, canopy_scattering)
     n_up = -nrm[:, 2]
-    cpos = np.clip(cos_i, 0, None) * lit
-    cneg = np.clip(-cos_i, 0, None) * lit
-    tex = np.ones(n)
-    is_soil = hit & (organ == sc.SOIL)
-    tex[is_soil] = scene.soil_texture(pts[is_soil, 0], pts[is_soil, 1])
-    rho_d, rho_s = cl.rho_dir[mat] * tex[:, None], cl.rho_dif[mat] * tex[:, None]
-    tau_d, tau_s = cl.tau_dir[mat], cl.tau_dif[mat]
-    e_amb = canopy_scattering * (1 - V)[:, None] * cl.omega[None, :] * cl.e_glob[None, :]
-    rad = (
-        rho_d * cl.e_dir * cpos[:, None]
-        + tau_d * cl.e_dir * cneg[:, None]
-        + rho_s * cl.e_dif * (V * (1 + n_up) / 2)[:, None]
-        + tau_s * cl.e_dif * (V * (1 - n_up) / 2)[:, None]
-        + (rho_s + tau_s) * e_amb
-    )
-    refl = np.where(hit[:, None], rad / np.where(cl.e_glob > 0, cl.e_glob, 1.0), 0.0)
+    litf = lit.astype(f32)
+    cpos = np.maximum(cos_i, 0) * litf
+    cneg = np.maximum(-cos_i, 0) * litf
+    vp = V * (1 + n_up) * f32(0.5)
+    vm = V * (1 - n_up) * f32(0.5)
+    occ = 1 - V
+    tex = np.ones(n, f32)
+    si = np.flatnonzero(organ == sc.SOIL) if all_hit else np.flatnonzero(hit & (organ == sc.SOIL))
+    if si.size:
+        tex[si] = scene.soil_texture(pts[si, 0], pts[si, 1])
+    nch = len(weights)
+    refl = np.empty((n, nch), f32)
+    for c in range(nch):
+        r = A[mat, c] * cpos
+        r += Cd[mat, c] * vp
+        r += E[mat, c] * occ
+        r *= tex
+        r += B[mat, c] * cneg
+        r += D[mat, c] * vm
+        r += F[mat, c] * occ
+        refl[:, c] = r
+    if not all_hit:
+        refl[~hit] = 0.0
 
     # broadband absorbed short-wave (W m-2) for the temperature model (350-1000 nm scaled
     # to the full solar spectrum by 1/0.62)
-    mu = max(np.cos(np.radians(light.sun_zenith_deg)), 0.0)
     dni_tot = np.trapezoid(light.direct_normal, dx=1.0) / 0.62
     dif_tot = np.trapezoid(light.diffuse, dx=1.0) / 0.62
-    absorb = np.select([organ == sc.SOIL, organ == sc.EAR, organ == TARGET], [0.8, 0.6, 0.0], 0.5)
-    i_abs = absorb * (dni_tot * np.abs(cos_i) * lit + dif_tot * V)
-    temp = _temperature(organ, labels, i_abs, thermal, leaf_temp_noise, scene.face_object[f])
+    absorb = _ABSORPTANCE[organ]
+    i_abs = absorb * (f32(dni_tot) * np.abs(cos_i) * litf + f32(dif_tot) * V)
+    obj = scene.face_object[f]
+    temp = _temperature(organ, labels, i_abs, thermal, leaf_temp_noise, obj)
     if target_temp is not None:
-        temp[is_target] = target_temp
-    emis = np.select([organ == sc.SOIL, organ == sc.EAR], [0.95, 0.97], 0.98).astype(np.float32)
-    del mu
+        temp[ti] = target_temp
+    emis = _EMISSIVITY[organ]
 
-    ear_id = np.where(hit & (organ == sc.EAR), scene.face_object[f], -1)
-    depth = np.where(hit, t * (dirs @ cam.R[:, 2].astype(np.float32)), np.nan)
-    zen = np.degrees(np.arccos(np.clip(np.abs(nrm[:, 2]), 0, 1)))
+    ear_id = np.where(organ == sc.EAR, obj, np.int32(-1))
+    depth = t * (dirs @ cam.R[:, 2].astype(f32))
+    zen = np.degrees(np.arccos(np.minimum(np.abs(nrm[:, 2]), f32(1.0))))
+    if not all_hit:
+        miss = ~hit
+        ear_id[miss] = -1
+        depth[miss] = np.nan
+        labels[miss] = 0
+        lit[miss] = False
+        pts[miss] = dirs[miss] * np.inf  # no surface: the original "infinite" point
     shape = (H, W)
+    bary = np.empty((n, 2), f32)
+    bary[:, 0], bary[:, 1] = bu, bv
     return CameraRender(
-        reflectance=refl.reshape(H, W, -1).astype(np.float32),
-        depth=depth.reshape(shape).astype(np.float32),
-        labels=np.where(hit, labels, 0).reshape(shape).astype(np.uint8),
-        sunlit=(lit & hit).reshape(shape),
-        temperature=temp.reshape(shape).astype(np.float32),
+        reflectance=refl.reshape(H, W, nch),
+        depth=depth.reshape(shape),
+        labels=labels.reshape(shape),
+        sunlit=lit.reshape(shape),
+        temperature=temp.reshape(shape),
         emissivity=emis.reshape(shape),
-        sky_view=V.reshape(shape).astype(np.float32),
-        ear_id=ear_id.reshape(shape).astype(np.int32),
-        face=np.where(hit, face, -1).reshape(shape).astype(np.int32),
-        bary=np.stack([bu, bv], 1).reshape(H, W, 2).astype(np.float32),
-        normal_zenith_deg=zen.reshape(shape).astype(np.float32),
-        points=pts.reshape(H, W, 3).astype(np.float32),
+        sky_view=V.reshape(shape),
+        ear_id=ear_id.reshape(shape).astype(np.int32, copy=False),
+        face=face.reshape(shape),
+        bary=bary.reshape(H, W, 2),
+        normal_zenith_deg=zen.reshape(shape).astype(f32, copy=False),
+        points=pts.reshape(H, W, 3),
     )
+
+
+#: per organ code (SOIL, STEM, LEAF, EAR, DAMAGED, TARGET): broadband short-wave absorptance
+_ABSORPTANCE = np.array([0.8, 0.5, 0.5, 0.6, 0.5, 0.0], np.float32)
+#: per organ code: thermal emissivity
+_EMISSIVITY = np.array([0.95, 0.98, 0.98, 0.97, 0.98, 0.98], np.float32)
 
 
 def _temperature(organ, labels, i_abs, th: ThermalInputs, leaf_noise, obj) -> np.ndarray:
@@ -359,16 +506,28 @@ def _temperature(organ, labels, i_abs, th: ThermalInputs, leaf_noise, obj) -> np
     (s = water stress; damaged tissue transpires as s = 1); ears: 1.5 × the radiative term
     and half the transpiration cooling; soil: ``12 K/kW m-2 · I_abs · (1 − 0.5 moisture)``.
     """
-    s = np.where(labels == sc.DAMAGED, 1.0, th.water_stress)
-    leafy = th.air_temperature_c + 4.0e-3 * i_abs * (1 + 2 * s) - 1.2 * (1 - s) * th.vpd_kpa
-    ear = th.air_temperature_c + 6.0e-3 * i_abs * (1 + 2 * th.water_stress) - 0.6 * th.vpd_kpa
-    soil = th.air_temperature_c + 12.0e-3 * i_abs * (1 - 0.5 * th.soil_moisture)
-    noise = np.where(organ == sc.LEAF, leaf_noise[np.clip(obj, 0, len(leaf_noise) - 1)], 0.0)
-    return np.select(
-        [organ == sc.SOIL, organ == sc.EAR, organ == TARGET],
-        [soil, ear, th.air_temperature_c],
-        leafy + noise,
+    s = th.water_stress
+    # per organ code: K per W m-2 of absorbed short-wave, and the transpiration offset (K)
+    gain = np.array(
+        [12.0e-3 * (1 - 0.5 * th.soil_moisture), 4.0e-3 * (1 + 2 * s), 4.0e-3 * (1 + 2 * s)]
+        + [6.0e-3 * (1 + 2 * s), 4.0e-3 * 3.0, 0.0],
+        np.float32,
     )
+    offset = np.array(
+        [0.0, -1.2 * (1 - s) * th.vpd_kpa, -1.2 * (1 - s) * th.vpd_kpa]
+        + [-0.6 * th.vpd_kpa, 0.0, 0.0],
+        np.float32,
+    )
+    # damaged leaf tissue (label DAMAGED, organ LEAF) transpires as s = 1
+    code = np.where(labels == sc.DAMAGED, np.uint8(sc.DAMAGED), organ)
+    temp = gain[code] * i_abs
+    temp += offset[code]
+    temp += np.float32(th.air_temperature_c)
+    leaf = np.flatnonzero(organ == sc.LEAF)
+    if leaf.size:
+        noise = np.asarray(leaf_noise, np.float32)
+        temp[leaf] += noise[np.clip(obj[leaf], 0, len(noise) - 1)]
+    return temp
 
 
 def apparent_temperature(
