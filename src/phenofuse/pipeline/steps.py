@@ -253,6 +253,7 @@ def stereo_step(ctx: StepContext) -> StepOutput:
         "ground_method": res.ground_method,
         "plant_mask_source": res.plant_mask_source,
         "canopy_distance_m": res.traits.get("canopy_distance", (float("nan"), "m"))[0],
+        "plausible_height_pct": res.traits.get("plausible_height_pct", (0.0, "%"))[0],
         "leaf_angle_histogram": {
             "bin_edges_deg": la.bin_edges_deg.tolist(),
             "fractions": la.fractions.tolist(),
@@ -309,7 +310,20 @@ def register_step(ctx: StepContext) -> StepOutput:
             out.qc.append((exc.reason, exc.message))
     depth = None
     left = rig.stereo.left if rig.stereo is not None else None
-    if left is not None and ctx.has_product(f"{left}/depth"):
+    plausible = ctx.upstream_meta.get("stereo", {}).get("plausible_height_pct", 0.0)
+    if (
+        left is not None
+        and ctx.has_product(f"{left}/depth")
+        and (plausible < p.depth.min_plausible_height_pct)
+    ):
+        out.qc.append(
+            (
+                "stereo_depth_unused",
+                f"stereo plausible heights {plausible:.0f} % < "
+                f"{p.depth.min_plausible_height_pct:g} %: depth not used for registration",
+            )
+        )
+    elif left is not None and ctx.has_product(f"{left}/depth"):
         depth = _left_depth_to_master(
             ctx.product(f"{left}/depth"), cams[left], cams[master], p.depth
         )

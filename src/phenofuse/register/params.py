@@ -170,6 +170,14 @@ class DepthParams(Section):
         ge=0,
         le=1,
     )
+    min_plausible_height_pct: float = field(
+        80.0,
+        description="The stereo depth is used only when the stereo step found at least this "
+        "share of plausible plant heights; otherwise the strategy's stand-in methods run",
+        unit="%",
+        ge=0,
+        le=100,
+    )
     refine: Literal["none", "ecc_translation", "ecc_affine"] = field(
         "none", description="Optional light ECC refinement of the depth warp"
     )
