@@ -54,6 +54,7 @@ __all__ = [
     "sample_targets",
     "target_polygons",
     "target_reflectance",
+    "targets_in_order",
 ]
 
 
@@ -96,6 +97,12 @@ class ResponseFitParams(Section):
         description="Target samples with a DN at or below this are dropped (dark noise)",
         unit="DN",
         ge=0,
+    )
+    check_order: bool = field(
+        True,
+        description="Drop a shot whose unsaturated target DNs are not in the order of the "
+        "targets' reflectances (marker found but the panel mis-located, e.g. a marker read "
+        "upside down or a few pixels wide)",
     )
     statistic: Literal["trimmed_mean", "median"] = field(
         "trimmed_mean",
@@ -457,6 +464,36 @@ def sample_targets(
     return out
 
 
+def targets_in_order(
+    samples: Mapping[str, TargetSample],
+    reflectance: Mapping[str, float],
+    params: ResponseFitParams | None = None,
+) -> bool:
+    """Whether the DNs of the unsaturated, large-enough target samples of one image rise
+    with the targets' reflectances (a mis-located panel mixes or swaps targets).
+
+    Parameters
+    ----------
+    samples
+        Target name -> sample (:func:`sample_targets`).
+    reflectance
+        Target name -> band reflectance (:func:`target_reflectance`).
+    params
+        Sampling rules (``min_pixels``, ``max_saturated_share``, ``statistic``).
+    """
+    p = params or ResponseFitParams()
+    usable = [
+        (reflectance[name], s.value(p.statistic))
+        for name, s in samples.items()
+        if name in reflectance
+        and s.n_pixels >= p.min_pixels
+        and s.saturated_share <= p.max_saturated_share
+    ]
+    usable.sort()
+    dn = [d for _, d in usable]
+    return all(b > a for a, b in zip(dn[:-1], dn[1:], strict=True))
+
+
 def target_reflectance(
     panel: PanelConfig, band_nm: float, bandwidth_nm: float, filter_curve: Spectrum | None = None
 ) -> dict[str, float]:
@@ -629,6 +666,9 @@ def calibrate_camera(
         else:
             e_band = float(shot.irradiance)
         samples = sample_targets(shot.image, location, panel, max_dn, p)
+        if p.check_order and not targets_in_order(samples, rho, p):
+            dropped += len(names)
+            continue
         for name in names:
             s = samples.get(name)
             if (
@@ -666,13 +706,18 @@ def response_figure(fits: Mapping[str, ResponseFit], columns: int = 3) -> Figure
     n = max(len(fits), 1)
     cols = min(columns, n)
     rows = int(np.ceil(n / cols))
-    fig = Figure(figsize=(4.0 * cols, 3.4 * rows), layout="constrained")
+    fig = Figure(figsize=(4.4 * cols, 3.9 * rows), layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     for ax, (name, fit) in zip(axes, fits.items(), strict=False):
-        ax.scatter(fit.hlens, fit.dn, s=10, alpha=0.7, label="panel targets")
         h = np.linspace(0.0, float(fit.hlens.max()) * 1.05 if fit.n_samples else 1.0, 200)
-        ax.plot(h, fit.curve.dn(h), color="C3", label=f"{fit.curve.model} fit")
-        ax.set_title(f"{name}   R² = {fit.r2:.4f}")
+        ax.plot(h, fit.curve.dn(h), color="C3", lw=1.0, label=f"{fit.curve.model} fit", zorder=1)
+        ax.scatter(fit.hlens, fit.dn, s=12, alpha=0.8, label="panel targets", zorder=2)
+        coefs = ", ".join(f"{c:.4g}" for c in fit.curve.coefficients)
+        ax.set_title(
+            f"{name}   R² = {fit.r2:.5f}\nc = [{coefs}]\nRMSE {fit.rmse_dn:.2f} DN, "
+            f"n = {fit.n_samples}, dropped {fit.n_dropped}",
+            fontsize="small",
+        )
         ax.set_xlabel("Hlens (J m⁻²)")
         ax.set_ylabel("DN")
         ax.set_xlim(left=0)

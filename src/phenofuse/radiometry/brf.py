@@ -36,6 +36,7 @@ from phenofuse.calibrate.response import (
     locate_panel,
     sample_targets,
     target_reflectance,
+    targets_in_order,
 )
 from phenofuse.config import CameraConfig, PanelConfig
 from phenofuse.io.spectra import Spectrum, band_integral
@@ -243,12 +244,16 @@ def observe_panel(
         if location is None:
             continue
         full = b.max_dn if b.max_dn is not None else float("inf")
-        s = sample_targets(images[b.name], location, panel, full, p).get(ref)
+        samples = sample_targets(images[b.name], location, panel, full, p)
+        rho_all = target_reflectance(panel, b.band_nm, b.bandwidth_nm, b.filter_curve)
+        if p.check_order and not targets_in_order(samples, rho_all, p):
+            continue
+        s = samples.get(ref)
         if s is None or s.n_pixels < p.min_pixels or s.saturated_share > p.max_saturated_share:
             continue
         dn[b.name] = s.value(p.statistic)
         exp[b.name] = float(exposure_s[b.name])
-        rho[b.name] = target_reflectance(panel, b.band_nm, b.bandwidth_nm, b.filter_curve)[ref]
+        rho[b.name] = rho_all[ref]
     return PanelObservation(capture_id, time, dn, exp, rho)
 
 

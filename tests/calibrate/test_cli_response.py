@@ -1,0 +1,157 @@
+"""``phenofuse calibrate response`` on the simulator's calibration preset (CliRunner).
+
+The preset's response series: the 4-target panel 1 m below the rig, 50 exposure times from
+0.05x to 2.5x the auto-exposure, each image with its ILS file; the ILS record carries a
+miscalibration factor (``truth/calibration.json``), which the fitted coefficients inherit
+(``c_1 / factor``: only the ILS calibration can tell), so the recovery is checked on
+``c_1 x factor``. Chessboards and disk distances are reduced to one view each (unused here).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import pandas as pd
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from phenofuse.calibrate.cli_response import response
+from phenofuse.simulate import simulate_campaign
+
+MS = ("ms490", "ms550", "ms680", "ms720", "ms800", "ms900")
+
+
+@pytest.fixture(scope="module")
+def preset(tmp_path_factory):
+    """The calibration preset (about 25 s at the preset's quarter resolution)."""
+    root = tmp_path_factory.mktemp("calibration")
+    simulate_campaign(
+        root, preset="calibration", seed=0, chessboard_views=1, disk_distances_m=[1.0]
+    )
+    truth = json.loads((root / "truth" / "calibration.json").read_text())
+    return root, truth
+
+
+def _app() -> typer.Typer:
+    app = typer.Typer()
+    app.command("response")(response)
+
+    @app.callback()
+    def main() -> None:
+        """calibrate"""
+
+    return app
+
+
+def _invoke(*args: str):
+    result = CliRunner().invoke(_app(), ["response", *args])
+    return result
+
+
+def test_writes_recovered_coefficients_into_rig_toml(preset, tmp_path):
+    root, truth = preset
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes((root / "rig.toml").read_bytes())
+    before = tomllib.loads(rig.read_text())
+    plot = tmp_path / "fit.png"
+    result = _invoke(
+        "--images",
+        str(root / "captures.csv"),
+        "--panel",
+        str(root / "panel.toml"),
+        "--rig",
+        str(rig),
+        "--plot",
+        str(plot),
+    )
+    assert result.exit_code == 0, result.output
+    for name in MS:
+        assert name in result.output
+    assert "R²" in result.output
+    after = tomllib.loads(rig.read_text())
+    assert tomllib.loads((tmp_path / "rig.toml.bak").read_text()) == before
+    factor = truth["response"]["ils_miscalibration"]
+    assert abs(factor - 1) > 0.02  # the raw c_1 is off by the ILS error (4.6 % here)
+    for name, cam in after["cameras"].items():
+        old = before["cameras"][name]
+        if name not in MS:
+            assert cam == old  # RGB and thermal cameras untouched
+            continue
+
+        def rest(c):
+            return {k: v for k, v in c.items() if k != "response_coefficients"}
+
+        assert rest(cam) == rest(old)
+        (c1,) = cam["response_coefficients"]
+        true_c1 = truth["rig"]["cameras"][name]["response_coefficients"][0]
+        # measured: within 0.05 % (noise of 50 x 4 target samples, exposures rounded to 1 µs)
+        assert c1 * factor == pytest.approx(true_c1, rel=0.01)
+        assert c1 == pytest.approx(true_c1 / factor, rel=0.01)
+    assert after["master"] == before["master"] and after["ils"] == before["ils"]
+    assert plot.stat().st_size > 20_000 and plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_dry_run_with_a_per_image_csv_and_a_common_ils(preset, tmp_path):
+    """The ``image, camera, exposure`` listing, one ILS file for every image (the preset's
+    light is constant), polynomial model; --dry-run leaves rig.toml as it was."""
+    root, truth = preset
+    caps = pd.read_csv(root / "captures.csv")
+    rows = [
+        {"image": str(root / r["ms800"]), "camera": "ms800", "exposure": r["exposure_ms800"]}
+        for _, r in caps.iterrows()
+    ]
+    listing = tmp_path / "images.csv"
+    pd.DataFrame(rows).to_csv(listing, index=False)
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes((root / "rig.toml").read_bytes())
+    text = rig.read_text()
+    result = _invoke(
+        "--images",
+        str(listing),
+        "--panel",
+        str(root / "panel.toml"),
+        "--rig",
+        str(rig),
+        "--ils",
+        str(root / caps["ils"].iloc[0]),
+        "--model",
+        "polynomial",
+        "--dry-run",
+    )
+    assert result.exit_code == 0, result.output
+    assert "ms800" in result.output and "ms490" not in result.output
+    assert "dry run" in result.output
+    assert rig.read_text() == text and not (tmp_path / "rig.toml.bak").exists()
+
+
+def test_errors_name_the_problem(preset, tmp_path):
+    root, _ = preset
+    rig = tmp_path / "rig.toml"
+    rig.write_bytes((root / "rig.toml").read_bytes())
+    bad = tmp_path / "bad.csv"
+    bad.write_text("file,exposure\nx.tif,0.01\n")
+    result = _invoke("--images", str(bad), "--panel", str(root / "panel.toml"), "--rig", str(rig))
+    assert result.exit_code == 2 and "image, camera, exposure" in result.output
+    result = _invoke(
+        "--images",
+        str(root / "captures.csv"),
+        "--panel",
+        str(root / "panel.toml"),
+        "--rig",
+        str(rig),
+        "--model",
+        "cubic",
+    )
+    assert result.exit_code == 2 and "linear or polynomial" in result.output
+    # a folder of images without EXIF exposure times
+    result = _invoke(
+        "--images",
+        str(root / "images" / "response"),
+        "--panel",
+        str(root / "panel.toml"),
+        "--rig",
+        str(rig),
+    )
+    assert result.exit_code == 2 and "ExposureTime" in result.output
