@@ -736,7 +736,7 @@ STEPS: tuple[Step, ...] = (
         outputs=("<left>/depth", "<left>/height"),
         version="1",
         description="SGBM depth and height in the left RGB grid; height_*, leaf_angle_mean, "
-        "plausible_height_pct, canopy_distance, ear_top_height",
+        "plausible_height_pct, canopy_distance",
     ),
     Step(
         name="ears",
@@ -809,7 +809,7 @@ STEPS: tuple[Step, ...] = (
         needs=("brf", "organs"),
         section="traits",
         version="1",
-        description="BRF and vegetation indices per organ (ndvi, ndre, cirededge)",
+        description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ",
     ),
 )
 
