@@ -15,6 +15,8 @@ thousand samples per iteration replaces the slow full-image sampling.
 
 from __future__ import annotations
 
+import tempfile
+
 import numpy as np
 
 from phenofuse.register.methods import MethodOutput, prewarp
@@ -147,7 +149,10 @@ def register_bspline(
         _, result = itk.elastix_registration_method(
             fixed, moving, parameter_object=po, log_to_console=False, **kwargs
         )
-        field = itk.transformix_deformation_field(moving, result)
+        # transformix writes deformationField.nii into its output folder: a private one, so
+        # runs never litter the working directory nor race on one file between workers
+        with tempfile.TemporaryDirectory(prefix="phenofuse-transformix-") as tmp:
+            field = itk.transformix_deformation_field(moving, result, output_directory=tmp)
     except Exception as exc:  # elastix raises plain RuntimeError / itk exceptions
         raise RegistrationError(
             f"bspline: elastix failed: {str(exc).splitlines()[0][:200]}"
