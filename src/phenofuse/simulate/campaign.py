@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from concurrent.futures import ThreadPoolExecutor
 from datetime import date, datetime, time, timedelta
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import tomli_w
 from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
 from phenofuse.simulate import targets as tg
 from phenofuse.simulate.api import vpd_kpa
-from phenofuse.simulate.capture import render_rig, scene_extent
+from phenofuse.simulate.capture import CaptureResult, render_rig, scene_extent
 from phenofuse.simulate.crop import (
     crop_state,
     daily_mean_temperature,
@@ -277,6 +278,8 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
     }
     final_tt = tt_from_bbch(89)
     cap_no = 0
+    writer = ThreadPoolExecutor(1)  # file writing overlaps the next render
+    pending = None
     for di, day in enumerate(days):
         cloud_date = c.cloudiness_per_date[di % len(c.cloudiness_per_date)]
         t_start = pd.Timestamp(datetime.combine(day, time(0, 0)), tz=c.timezone) + pd.Timedelta(
@@ -378,19 +381,12 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 "kind": kind,
             }
             for s in sensors:
-                rel = f"images/{day.isoformat()}/{cid}_{s}.tif"
-                _write_image(out / rel, cap.images[s])
-                row[s] = rel
+                row[s] = f"images/{day.isoformat()}/{cid}_{s}.tif"
             for s in sensors:
                 row[f"exposure_{s}"] = "" if cap.exposures[s] is None else f"{cap.exposures[s]:.6f}"
-            ils_rel = f"ils/{day.isoformat()}/{cid}.csv"
-            _write_ils(out / ils_rel, light.global_horizontal * miscal[day.isoformat()])
-            row["ils"] = ils_rel
+            row["ils"] = f"ils/{day.isoformat()}/{cid}.csv"
             capture_rows.append(row)
-            sc_ = write_capture_truth(
-                cap, out / "truth" / cid, correspondence=c.write_correspondence and kind == "canopy"
-            )
-            flat = {
+            base = {
                 "capture_id": cid,
                 "plot_id": row["plot_id"],
                 "kind": kind,
@@ -399,18 +395,20 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 "ils_miscalibration": miscal[day.isoformat()],
                 "soil_moisture": moisture,
             }
-            for key, val in sc_.items():
-                if isinstance(val, (int, float)) or val is None:
-                    flat[key] = val
-            for band, organs in sc_.get("brf", {}).items():
-                for o, v in organs.items():
-                    flat[f"brf_{band}_{o}"] = v
-            for o, ind in (sc_.get("indices") or {}).items():
-                for kname, v in (ind or {}).items():
-                    flat[f"{kname}_{o}"] = v
-            for kname, v in sc_.get("cwsi_inputs", {}).items():
-                flat[kname] = v
-            truth_rows.append(flat)
+            # files are written on a background thread while the next capture renders;
+            # one capture at most waits in memory
+            if pending is not None:
+                truth_rows.append(pending.result())
+            pending = writer.submit(
+                _store_capture,
+                out,
+                cap,
+                row,
+                sensors,
+                light.global_horizontal * miscal[day.isoformat()],
+                c.write_correspondence and kind == "canopy",
+                base,
+            )
         for pi_, pl in enumerate(plots):
             crop = crop_state(tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"])
             final = crop_state(
@@ -436,6 +434,9 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 }
             )
 
+    if pending is not None:
+        truth_rows.append(pending.result())
+    writer.shutdown(wait=True)
     cap_df = pd.DataFrame(capture_rows)
     cols = [
         "capture_id",
@@ -467,6 +468,35 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
     return write_common(
         out, p, rig_dict, {"weather": "weather.csv", "references": "references.csv"}
     )
+
+
+def _store_capture(
+    out: Path,
+    cap: CaptureResult,
+    row: dict,
+    sensors: list[str],
+    ils_spectrum: np.ndarray,
+    correspondence: bool,
+    base: dict,
+) -> dict:
+    """Write a capture's images, ILS file and truth folder; return its truth-table row."""
+    for s in sensors:
+        _write_image(out / row[s], cap.images[s])
+    _write_ils(out / row["ils"], ils_spectrum)
+    sc_ = write_capture_truth(cap, out / "truth" / row["capture_id"], correspondence=correspondence)
+    flat = dict(base)
+    for key, val in sc_.items():
+        if isinstance(val, (int, float)) or val is None:
+            flat[key] = val
+    for band, organs in sc_.get("brf", {}).items():
+        for o, v in organs.items():
+            flat[f"brf_{band}_{o}"] = v
+    for o, ind in (sc_.get("indices") or {}).items():
+        for kname, v in (ind or {}).items():
+            flat[f"{kname}_{o}"] = v
+    for kname, v in sc_.get("cwsi_inputs", {}).items():
+        flat[kname] = v
+    return flat
 
 
 def thesis_rig_dict_full() -> RigConfig:

@@ -35,6 +35,7 @@ from phenofuse.simulate.render import (
     face_uv_table,
     render_camera,
     sky_volume,
+    swept_frustum_faces,
 )
 from phenofuse.simulate.rig import group_of
 from phenofuse.simulate.spectra import WAVELENGTHS, band_integral, channel_weights
@@ -209,7 +210,12 @@ def render_rig(
 
         def build(t):
             pos = scene.positions_at(t)
-            tracer = rest_tracer if pos is scene.vertices else Tracer(pos, scene.faces)
+            if pos is scene.vertices:
+                tracer = rest_tracer
+            else:  # only the faces the group's cameras can see or be shaded by
+                group = [cams[n] for n in groups[t]]
+                ids = swept_frustum_faces(group, pos, scene.faces, sun, sensor.distortion)
+                tracer = Tracer(pos, scene.faces, ids)
             return pos, tracer, scene.face_normals(pos).astype(np.float32)
 
         for t in groups:  # displaced scenes build while the rest ones render

@@ -55,17 +55,27 @@ class Tracer:
         (V, 3) float vertex positions (m).
     faces
         (F, 3) int triangle indices.
+    face_ids
+        Optional subset of face indices to build the scene from (see
+        :func:`swept_frustum_faces`); hits still report indices into ``faces``.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(
+        self, vertices: np.ndarray, faces: np.ndarray, face_ids: np.ndarray | None = None
+    ) -> None:
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self._scene = rtcore_scene.EmbreeScene()
+        self._ids = None if face_ids is None else np.append(face_ids, -1).astype(np.int32)
+        used = faces if face_ids is None else faces[face_ids]
+        if len(used) == 0:  # Embree needs a geometry: one degenerate triangle hits nothing
+            used = np.zeros((1, 3), np.int32)
+            self._ids = np.array([-1, -1], np.int32)
         TriangleMesh(
             self._scene,
             np.ascontiguousarray(vertices, np.float32),
-            np.ascontiguousarray(faces, np.int32),
+            np.ascontiguousarray(used, np.int32),
         )
         self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32))  # commit
 
@@ -98,6 +108,8 @@ class Tracer:
             prim[a:b], tfar[a:b], u[a:b], v[a:b] = r["primID"], r["tfar"], r["u"], r["v"]
 
         self._map(job, n, pool)
+        if self._ids is not None:
+            prim = self._ids[prim]  # -1 (miss) indexes the appended -1
         return prim, tfar, u, v
 
     def occluded(
@@ -119,6 +131,88 @@ class Tracer:
 
         self._map(job, n, pool)
         return out
+
+
+def swept_frustum_faces(
+    cams: list[PinholeCamera],
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    sun_rig: np.ndarray,
+    distort: bool,
+    margin_m: float = 1e-3,
+) -> np.ndarray:
+    """Indices of the faces that can matter to some cameras: hit by a pixel ray or on the
+    way to the sun from a surface point in view (conservative, so the renders are exact).
+
+    A camera's view is the pyramid K with apex C bounded by its border pixels' rays; the
+    shadow rays from points of K run in ``K + t s`` (t >= 0, s = sun direction).  With the
+    outward side-plane normals ``n_i`` and ``m_i`` the smallest ``n_i (v - C)`` over the
+    face's vertices v, a face that meets that swept set satisfies, for some t >= 0,
+    ``m_i - margin <= t n_i s`` for every i; faces failing it are dropped.  The margin
+    covers the shadow rays' offset from the surface.
+
+    Parameters
+    ----------
+    cams
+        The cameras.
+    vertices
+        (V, 3) vertex positions (m).
+    faces
+        (F, 3) triangle indices.
+    sun_rig
+        Unit vector towards the sun (rig frame); below the horizon only the views count.
+    distort
+        The cameras cast their rays through their lens distortion.
+    margin_m
+        Slack (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted face indices.
+    """
+    s = np.asarray(sun_rig, float) if sun_rig[2] < 0 else np.zeros(3)
+    v = np.asarray(vertices, np.float32)
+    keep = np.zeros(len(faces), bool)
+    for cam in cams:
+        W, H = cam.width, cam.height
+        e = np.arange(-1, max(W, H) + 1, 4.0)
+        ex, ey = np.clip(e, -0.5, W - 0.5), np.clip(e, -0.5, H - 0.5)
+        border = np.concatenate(
+            [
+                np.column_stack([ex, np.full(len(e), -0.5)]),
+                np.column_stack([ex, np.full(len(e), H - 0.5)]),
+                np.column_stack([np.full(len(e), -0.5), ey]),
+                np.column_stack([np.full(len(e), W - 0.5), ey]),
+            ]
+        )
+        d = cam.rays(border, undistort=distort) @ cam.R  # camera frame
+        xn, yn = d[:, 0] / d[:, 2], d[:, 1] / d[:, 2]
+        pad = 0.01  # ~0.6 deg of slack around the border rays
+        planes = np.array(
+            [
+                [1.0, 0.0, -(xn.max() + pad)],
+                [-1.0, 0.0, xn.min() - pad],
+                [0.0, 1.0, -(yn.max() + pad)],
+                [0.0, -1.0, yn.min() - pad],
+            ]
+        )
+        normals = planes / np.linalg.norm(planes, axis=1, keepdims=True) @ cam.R.T  # rig frame
+        pv = v @ normals.T.astype(np.float32) - np.float32(normals @ cam.C + margin_m)
+        a = np.minimum(np.minimum(pv[faces[:, 0]], pv[faces[:, 1]]), pv[faces[:, 2]])  # (F, 4)
+        b = normals @ s
+        lo = np.zeros(len(faces), np.float32)
+        hi = np.full(len(faces), np.inf, np.float32)
+        ok = np.ones(len(faces), bool)
+        for i in range(4):
+            if b[i] > 1e-9:
+                np.maximum(lo, a[:, i] / np.float32(b[i]), out=lo)
+            elif b[i] < -1e-9:
+                np.minimum(hi, a[:, i] / np.float32(b[i]), out=hi)
+            else:
+                ok &= a[:, i] <= 0
+        keep |= ok & (lo <= hi)
+    return np.flatnonzero(keep)
 
 
 def hemisphere_directions(k: int) -> np.ndarray:

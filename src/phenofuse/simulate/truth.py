@@ -123,9 +123,11 @@ def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
     s = cap.scene
     lf = s.face_organ == sc.LEAF
     if np.any(lf):
-        n = s.face_normals()[lf]
-        a = s.face_areas()[lf]
-        z = np.degrees(np.arccos(np.clip(np.abs(n[:, 2]), 0, 1)))
+        tri = s.vertices[s.faces[lf]].astype(float)  # leaf faces only
+        cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(cr, axis=1)
+        a = 0.5 * norm
+        z = np.degrees(np.arccos(np.clip(np.abs(cr[:, 2]) / np.maximum(norm, 1e-20), 0, 1)))
         out["leaf_angle_mean_scene_deg"] = float(np.average(z, weights=a))
         out["leaf_angle_histogram_scene"] = (
             np.histogram(z, bins=ANGLE_BINS, weights=a)[0] / a.sum()
@@ -215,8 +217,17 @@ def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
 
 def _tif(path: Path, array: np.ndarray) -> None:
     # integer label rasters compress ~20x at almost no cost; float rasters stay raw
-    comp = "zlib" if array.dtype.kind in "ui" else None
-    tifffile.imwrite(path, array, photometric="minisblack", compression=comp)
+    # (zlib level 1: twice as fast as the default level, files ~1.5x larger)
+    if array.dtype.kind in "ui":
+        tifffile.imwrite(
+            path,
+            array,
+            photometric="minisblack",
+            compression="zlib",
+            compressionargs={"level": 1},
+        )
+    else:
+        tifffile.imwrite(path, array, photometric="minisblack")
 
 
 def write_capture_truth(cap: CaptureResult, folder: Path, correspondence: bool = True) -> dict:
