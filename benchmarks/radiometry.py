@@ -1,11 +1,21 @@
-"""Benchmark: BRF maps + organ masks for one 1280 x 1024 six-band capture.
+"""Benchmark: BRF maps + organ masks for one 1280 x 1024 six-band capture, and their
+accuracy on the phenofuse simulator.
 
-Prints seconds per capture for each step (median of repeats) and the ratio against a
+Speed: seconds per capture for each step (median of repeats) and the ratio against a
 baseline run in the same process (sorting one 1280 x 1024 float32 image, a fixed memory-bound
 workload), so numbers compare across machines. Target (issue #6): BRF + masks <= 0.3 s on
 2 cores.
 
-Run: ``.venv/bin/python benchmarks/radiometry.py [--repeats 7] [--json out.json]``
+Accuracy (``--accuracy``): simulated dates (BBCH 32-85, clear to overcast, with and without
+fungicide), each with its own ILS miscalibration, start / end panel captures and one canopy
+capture rendered by a rig whose multispectral cameras share the master's pose (no
+registration error); prints per capture the panel dark-grey error, the worst per-band error
+of the leaf / soil median BRF after the date correction, plant IoU, sunny/shady accuracy
+and damage F1 (see ``docs/radiometry.md``). About 10 s per date on 2 cores at quarter
+resolution.
+
+Run: ``.venv/bin/python benchmarks/radiometry.py [--repeats 7] [--json out.json]
+[--accuracy] [--resolution 0.25]``
 """
 
 from __future__ import annotations
@@ -77,12 +87,197 @@ def timed(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
+#: (key, BBCH, cloudiness, fungicide, ILS factor, seed) of the accuracy dates
+ACCURACY_DATES = (
+    ("s32", 32.0, 0.0, "32-39-65", 0.975, 10),
+    ("s39", 39.0, 0.1, "32-39-65", 1.03, 11),
+    ("o39", 39.0, 0.8, "32-39-65", 0.99, 12),
+    ("s55n", 55.0, 0.2, "", 1.04, 13),
+    ("s65", 65.0, 0.0, "32-39-65", 0.96, 14),
+    ("s65n", 65.0, 0.0, "", 1.01, 15),
+    ("o65", 65.0, 0.9, "32-39-65", 1.02, 16),
+    ("s75n", 75.0, 0.0, "", 0.97, 17),
+    ("o75n", 75.0, 0.9, "", 1.05, 18),
+    ("s85n", 85.0, 0.1, "", 0.985, 19),
+)
+
+
+def accuracy(resolution: float) -> list[dict]:
+    """Simulated dates -> accuracy rows (module docstring)."""
+    from datetime import date, datetime
+    from datetime import time as dtime
+
+    import pandas as pd
+
+    from phenofuse.config import PanelConfig, RigConfig
+    from phenofuse.radiometry import (
+        observe_panel,
+        panel_correction,
+        panel_measured_brf,
+        sky_conditions,
+    )
+    from phenofuse.segment.organs import OrganParams
+    from phenofuse.simulate import simulate_capture
+    from phenofuse.simulate.api import vpd_kpa
+    from phenofuse.simulate.capture import render_rig, scene_extent
+    from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
+    from phenofuse.simulate.light import light_at
+    from phenofuse.simulate.params import SimulationParams
+    from phenofuse.simulate.render import ThermalInputs
+    from phenofuse.simulate.rig import thesis_rig, thesis_rig_dict
+    from phenofuse.simulate.scene import DAMAGED, EAR, LEAF, SOIL, build_scene
+    from phenofuse.simulate.spectra import WAVELENGTHS
+    from phenofuse.simulate.targets import panel_toml_dict
+
+    ms = ("ms490", "ms550", "ms680", "ms720", "ms800", "ms900")
+    d = thesis_rig_dict(resolution)
+    master = d["cameras"]["ms800"]
+    cams = {n: {**d["cameras"][n], "position_mm": [0.0] * 3, "rotation_deg": [0.0] * 3} for n in ms}
+    geometry = ("width", "height", "fx", "fy", "cx", "cy", "hfov_deg", "vfov_deg")
+    cams["rgb"] = {**d["cameras"]["rgb_left"], **{k: master[k] for k in geometry}}
+    cams["rgb"].update(position_mm=[0.0] * 3, rotation_deg=[0.0] * 3)
+    colocated = RigConfig.model_validate({"master": "ms800", "cameras": cams, "ils": d["ils"]})
+    rig = thesis_rig(resolution)
+    bands = [BandSpec.from_camera(n, rig.cameras[n]) for n in ms]
+    panel = PanelConfig.model_validate(panel_toml_dict())
+    p = SimulationParams()
+    p.sensor.resolution_scale = resolution
+    site = p.campaign
+    extent = scene_extent(thesis_rig(1.0), p.scene.camera_height_m, p.scene.margin_m)
+    organ_params = OrganParams(sunlit_median_size=1 if resolution < 0.5 else 3)
+    rows = []
+    for key, stage, cloud, fungicide, factor, seed in ACCURACY_DATES:
+        t0 = time.perf_counter()
+        day = date_of_stage(date.fromisoformat(site.sowing_date), stage, seed)
+
+        def at(h, m, day=day):
+            return pd.Timestamp(datetime.combine(day, dtime(h, m)), tz=site.timezone)
+
+        measured, panel_err = {}, 0.0
+        for which, t in (("start", at(11, 0)), ("end", at(14, 0))):
+            cap = simulate_capture(
+                cloudiness=cloud,
+                resolution_scale=resolution,
+                seed=seed,
+                when=t,
+                sensors=list(ms),
+                correspondence=False,
+                kind="panel",
+            )
+            obs = observe_panel(cap.images, cap.exposures, bands, panel, which, t.to_pydatetime())
+            glob = cap.light.global_horizontal
+            true_read = panel_measured_brf(
+                obs, bands, ils_band_irradiance(Spectrum(WAVELENGTHS, glob), bands)
+            )
+            panel_err = max(
+                [panel_err] + [abs(true_read[n] / obs.reflectance[n] - 1) for n in true_read]
+            )
+            ils = Spectrum(WAVELENGTHS, glob * factor)
+            measured[which] = (panel_measured_brf(obs, bands, ils_band_irradiance(ils, bands)), obs)
+        corr = panel_correction(
+            measured["start"][0], measured["end"][0], measured["start"][1].reflectance
+        )
+        when = at(12, 30)
+        light = light_at(when, site.latitude, site.longitude, site.elevation_m, cloud)
+        crop = crop_state(tt_from_bbch(stage), (60.0, 60.0, 60.0), fungicide, water_stress=0.1)
+        scene = build_scene(crop, extent, p.scene, seed, soil_moisture=0.2, wind_speed_m_s=1.0)
+        thermal = ThermalInputs(20.0, vpd_kpa(20.0, 60.0), 0.1, 0.0, 0.2)
+        cap = render_rig(
+            colocated,
+            scene,
+            light,
+            p.sensor,
+            p.light,
+            thermal,
+            p.scene.heading_deg,
+            np.random.default_rng([seed, 991]),
+            correspondence=False,
+        )
+        ils = Spectrum(WAVELENGTHS, light.global_horizontal * factor)
+        res = reflectance(
+            {n: cap.images[n] for n in ms},
+            cap.exposures,
+            bands,
+            when.to_pydatetime(),
+            ils,
+            correction=corr,
+        )
+        labels = cap.renders["ms800"].labels
+        worst = {"leaves": 0.0, "soil": 0.0}
+        bias = 0.0
+        for organ, m in (
+            ("leaves", (labels == LEAF) | (labels == DAMAGED)),
+            ("soil", labels == SOIL),
+        ):
+            for i, n in enumerate(res.bands):
+                truth, page = cap.renders[n].reflectance[..., 0], res.brf[..., i]
+                ok = m & np.isfinite(page)
+                if ok.sum() < 100:
+                    continue
+                err = np.median(page[ok]) / np.median(truth[ok]) - 1
+                worst[organ] = max(worst[organ], abs(float(err)))
+                bias = max(bias, abs(float(np.median(page[ok] / truth[ok] - 1))))
+        sky = sky_conditions(
+            when.to_pydatetime(), site.latitude, site.longitude, site.elevation_m, ils
+        )
+        masks = organ_masks(
+            res.brf,
+            res.band_nm,
+            organ_params,
+            sky.cloudiness_index,
+            cap.images["rgb"],
+            labels == EAR,
+        )
+        plant = labels != SOIL
+        iou = float((masks.plant & plant).sum() / (masks.plant | plant).sum())
+        lv = masks.leaves & ((labels == LEAF) | (labels == DAMAGED))
+        sunlit = cap.renders["ms800"].sunlit
+        sun_acc = float(np.mean(masks.sunlit[lv] == sunlit[lv]))
+        dmg = labels == DAMAGED
+        f1 = (
+            float(2 * (masks.damage & dmg).sum() / (masks.damage.sum() + dmg.sum()))
+            if dmg.any()
+            else float("nan")
+        )
+        rows.append(
+            {
+                "capture": key,
+                "bbch": stage,
+                "cloudiness": cloud,
+                "fungicide": fungicide or "none",
+                "ct": round(sky.cloudiness_index, 3),
+                "panel_err_pct": round(100 * panel_err, 2),
+                "leaf_median_err_pct": round(100 * worst["leaves"], 2),
+                "soil_median_err_pct": round(100 * worst["soil"], 2),
+                "pixel_bias_pct": round(100 * bias, 2),
+                "plant_iou": round(iou, 4),
+                "sunny_shady_acc": round(sun_acc, 3),
+                "damage_share": round(float(dmg.mean()), 3),
+                "damage_f1": round(f1, 3),
+                "seconds": round(time.perf_counter() - t0, 1),
+            }
+        )
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json", help="also write the results to this JSON file")
+    parser.add_argument("--accuracy", action="store_true", help="simulator accuracy table")
+    parser.add_argument("--resolution", type=float, default=0.25, help="simulator scale")
     args = parser.parse_args()
     cv2.setNumThreads(2)
+    if args.accuracy:
+        rows = accuracy(args.resolution)
+        import pandas as pd
+
+        print(pd.DataFrame(rows).to_string(index=False))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"resolution": args.resolution, "rows": rows}, f, indent=2)
+        return
 
     rng = np.random.default_rng(1)
     ref = rng.random((1024, 1280), dtype=np.float32)

@@ -111,7 +111,7 @@ def recorded_ils(cap, factor: float) -> Spectrum:
 
 @pytest.fixture(scope="session")
 def campaign():
-    """Render the three dates (about 40 s at quarter resolution on two cores)."""
+    """Render the three dates (about 25 s at quarter resolution on two cores)."""
     rig = thesis_rig(SCALE)
     bands = [BandSpec.from_camera(n, rig.cameras[n]) for n in MS]
     panel = PanelConfig.model_validate(panel_toml_dict())
@@ -254,8 +254,11 @@ def _organ_errors(campaign, key):
 @pytest.mark.parametrize("key", list(DATES))
 def test_brf_leaves_and_soil_within_two_percent_after_date_correction(campaign, key):
     """Per band, the median BRF of the leaves and of the soil is within 2 % of the truth
-    after the per-date panel correction (measured: |error| <= 1.2 %, dark soil bands at
-    30-70 DN included), and so is the median per-pixel error (the bias). Without the
+    after the per-date panel correction (measured: |error| <= 1.7 %, dark soil bands at
+    30-70 DN included), and so is the median per-pixel error (the bias, <= 0.4 %). The organ
+    median of a dark band can be ill-conditioned (median in the gap between shaded and sunlit
+    leaf modes at 10-60 DN: up to 5.8 % in benchmarks/radiometry.py --accuracy) while the
+    per-pixel bias stays below 0.7 %. Without the
     correction the error is the date's ILS factor (2-4 %)."""
     errors = _organ_errors(campaign, key)
     for (band, organ), (median_err, pixel_err, n) in errors.items():
@@ -285,7 +288,7 @@ def test_brf_leaves_and_soil_within_two_percent_after_date_correction(campaign, 
 @pytest.mark.parametrize("key", list(DATES))
 def test_plant_mask_iou(campaign, key):
     """Plant (leaves, stems, ears) vs soil: IoU >= 0.95 against the rendered labels, with
-    the ear mask given (as the ears step does); measured 0.97-1.00."""
+    the ear mask given (as the ears step does); measured 0.980-1.000."""
     masks = masks_of(campaign, key)
     truth = campaign["dates"][key]["cap"].renders["ms800"].labels != SOIL
     iou = (masks.plant & truth).sum() / (masks.plant | truth).sum()
@@ -315,8 +318,8 @@ def test_first_minimum_alone_fails_where_the_valley_holds(campaign):
 @pytest.mark.parametrize("key", SUNNY)
 def test_sunny_shady_accuracy(campaign, key):
     """Sunny vs shady leaves (Otsu on log BRF490) against the shadow-ray truth: accuracy
-    >= 0.90 on the clear-sky captures (measured 0.95-0.97); the thesis' 800-nm split reaches
-    only 0.67-0.76 here because canopy-scattered near-infrared light brightens the shade."""
+    >= 0.90 on the clear-sky captures (measured 0.973-0.977); the thesis' 800-nm split reaches
+    only 0.66-0.67 here because canopy-scattered near-infrared light brightens the shade."""
     masks = masks_of(campaign, key)
     r = campaign["dates"][key]["cap"].renders["ms800"]
     leaves = masks.leaves & ((r.labels == LEAF) | (r.labels == DAMAGED))
@@ -333,8 +336,8 @@ def test_sunny_shady_accuracy(campaign, key):
 
 def test_damage_f1_late_unprotected(campaign):
     """BBCH 75 without fungicide: damaged (senescent or lesioned) leaf pixels found with
-    F1 >= 0.8 (measured ~0.92); with the sunny-leaf NDVI threshold (0.73) applied to the
-    shade too, most shaded damaged tissue is missed."""
+    F1 >= 0.8 (measured 0.936); with the sunny-leaf NDVI threshold (0.73) applied to the
+    shade too, most shaded damaged tissue is missed (F1 0.645)."""
     masks = masks_of(campaign, "B")
     labels = campaign["dates"]["B"]["cap"].renders["ms800"].labels
     truth = labels == DAMAGED
