@@ -13,13 +13,18 @@ Scenes are rendered with :mod:`phenofuse.stereo.synthetic` (the thesis pair seen
    to the left grid, height, traits) on 2560 x 2048 input with 2 x 2 binning.
 
 Baseline = plain SGBM: same matcher, no range widening, no sub-pixel refinement, no
-filling. Ratios are mode time / baseline time.
+filling. Ratios are mode time / baseline time. The numbers, the OpenCV version, the thread
+count and the machine's load average (``os.getloadavg``, before and after) are written to
+``benchmarks/results/stereo.json`` (``--json`` to change).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -67,6 +72,9 @@ def _best(fn, repeat: int) -> float:
     return float(np.median(times))
 
 
+RESULTS: dict = {}
+
+
 def _disparity_block(title: str, scene, num_d: int, repeat: int) -> None:
     left, right, lcam, rcam, _ = scene
     rect = rectify_pair(lcam, rcam)
@@ -77,10 +85,13 @@ def _disparity_block(title: str, scene, num_d: int, repeat: int) -> None:
     t_base = _best(lambda: compute_disparity(rl, rr, base, 12, valid), repeat)
     print(f"\n{title}: compute_disparity on {rl.shape[1]} x {rl.shape[0]}, {num_d} disparities")
     print(f"  {'plain SGBM (baseline)':<34s} {t_base:7.3f} s   ratio 1.00")
+    block = RESULTS.setdefault(f"compute_disparity_{title.replace(' ', '')}", {})
+    block["plain_sgbm_s"] = round(t_base, 4)
     for mode in MODES:
         p = StereoParams(num_disparities=num_d, fill=mode)
         t = _best(lambda p=p: compute_disparity(rl, rr, p, 12, valid), repeat)
         print(f"  {'widen + refine + fill=' + mode:<34s} {t:7.3f} s   ratio {t / t_base:4.2f}")
+        block[f"fill_{mode}_s"] = round(t, 4)
 
 
 def _capture_block(scene, repeat: int) -> None:
@@ -97,17 +108,28 @@ def _capture_block(scene, repeat: int) -> None:
     t_base = _best(lambda: compute_disparity(rl, rr, base, 12, valid), repeat)
     print(f"\nstereo_capture on {left.shape[1]} x {left.shape[0]} (2 x 2 binning)")
     print(f"  {'plain SGBM on the binned pair':<34s} {t_base:7.3f} s   ratio 1.00")
+    block = RESULTS.setdefault(
+        "stereo_capture_2560x2048", {"plain_sgbm_binned_s": round(t_base, 4)}
+    )
     for mode in MODES:
         p = StereoParams(fill=mode, camera_ground_distance_m=1.6)
         t = _best(lambda p=p: stereo_capture(left, right, lcam, rcam, p, plant, None, rect), repeat)
         print(f"  {'stereo_capture fill=' + mode:<34s} {t:7.3f} s   ratio {t / t_base:4.2f}")
+        block[f"fill_{mode}_s"] = round(t, 4)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2, help="OpenCV threads (default 2)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median)")
+    ap.add_argument(
+        "--json",
+        type=Path,
+        default=Path(__file__).parent / "results" / "stereo.json",
+        help="where to write the numbers",
+    )
     args = ap.parse_args()
+    load_before = os.getloadavg()
     cv2.setNumThreads(args.threads)
     print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads, median of {args.repeat}")
     t0 = time.perf_counter()
@@ -118,6 +140,20 @@ def main() -> None:
     _disparity_block("1280 x 1024", half, 96, args.repeat)
     _disparity_block("2560 x 2048", full, 192, args.repeat)
     _capture_block(full, args.repeat)
+    load_after = os.getloadavg()
+    out = {
+        "opencv": cv2.__version__,
+        "threads": cv2.getNumThreads(),
+        "repeat": args.repeat,
+        "cpu_count": os.cpu_count(),
+        "load_average_before": [round(v, 2) for v in load_before],
+        "load_average_after": [round(v, 2) for v in load_after],
+        "target": "compute_disparity 1280 x 1024 with WLS <= 0.6 s on 2 cores",
+        **RESULTS,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"\nload average before {load_before}, after {load_after}; wrote {args.json}")
 
 
 if __name__ == "__main__":

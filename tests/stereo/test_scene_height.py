@@ -56,7 +56,7 @@ def test_height_accuracy_with_yun_filling(yun_result, thesis_scene):
     # Disparities at 1.0 m (~78 px binned) exceed the default 64-px range: widened.
     assert r.disparity.num_disparities > 64
     assert any(q.startswith("disparity_range_widened") for q in r.qc)
-    assert r.disparity.block_size == 15  # 12-bit input
+    assert r.disparity.block_size == StereoParams().sgbm_block_size(12)  # 12-bit input
 
 
 def test_slope_of_slanted_planes(yun_result, thesis_scene):
@@ -64,7 +64,7 @@ def test_slope_of_slanted_planes(yun_result, thesis_scene):
     pts = left_points(yun_result.disparity.disparity, rect, 2)
     labels = thesis_scene["labels"]
     for label, slope in syn.DEMO_SLOPES.items():
-        a = leaf_angles(pts, labels == label, window=31, stride=4)
+        a = leaf_angles(pts, labels == label, 31, 0.6, 4, max_residual_m=0.002, max_step_m=None)
         print(f"label {label}: true {slope}°, fitted mean {a.mean_deg:.2f}°")
         assert abs(a.mean_deg - slope) <= 5.0  # SPEC bound (measured within 2.5°)
         assert a.fractions.sum() == pytest.approx(1.0)
@@ -74,8 +74,8 @@ def test_ground_estimated_from_soil_with_exr_mask_and_wls(thesis_scene):
     s = thesis_scene
     params = StereoParams(fill="wls")
     r = stereo_capture(s["left"], s["right"], s["left_cam"], s["right_cam"], params)
-    assert r.plant_mask_source == "exr"
-    assert r.ground_method == "soil_median"
+    assert r.plant_mask_source == "exr_otsu"  # bimodal ExR histogram: adaptive threshold
+    assert r.ground_method == "soil_mode"
     # soil depths are matched within a few mm; the median is robust to the few outliers
     assert r.ground_distance_m == pytest.approx(s["ground"], abs=0.005)
     err, plant = _height_errors(r, s)

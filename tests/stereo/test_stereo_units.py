@@ -163,7 +163,7 @@ def test_ground_estimate_from_soil_and_fallback():
     depth[:40] = 1.2  # plants
     soil = np.ones_like(depth, bool)
     soil[:40] = False
-    assert estimate_ground_distance(depth, soil) == (pytest.approx(1.6), "soil_median")
+    assert estimate_ground_distance(depth, soil) == (pytest.approx(1.6), "soil_mode")
     g, method = estimate_ground_distance(depth, np.zeros_like(soil))
     assert method == "depth_p99" and g == pytest.approx(1.6)
     assert estimate_ground_distance(np.full((4, 4), np.nan, np.float32), None)[1] == "unavailable"
@@ -213,3 +213,19 @@ def test_leaf_angles_of_analytic_planes():
         assert a.fractions.sum() == pytest.approx(1.0)
     # NaN points and an empty mask give no fit
     assert np.isnan(leaf_angles(pts, np.zeros_like(mask)).mean_deg)
+
+
+def test_range_clamped_to_width_and_tiny_grid_rejected():
+    rng = np.random.default_rng(5)
+    base = cv2.GaussianBlur(rng.random((64, 120)).astype(np.float32), (0, 0), 1.0)
+    base = np.clip((base - base.min()) / np.ptp(base) * 255, 0, 255).astype(np.uint8)
+    left, right = base[:, :80], base[:, 4:84]  # 80 px wide; left x matches right x - 4
+    # a 96-px range on an 80-px grid made OpenCV fail ("Insufficient memory"): clamped
+    res = compute_disparity(left, right, StereoParams(block_size=5, fill="none"))
+    assert res.clamped and res.num_disparities == 80 and res.requested_num_disparities == 96
+    assert np.nanmedian(res.raw) == pytest.approx(4.0, abs=0.25)
+    # padding: the left band (x < range) is matched too
+    assert np.isfinite(res.raw[:, 8:40]).mean() > 0.8
+    with pytest.raises(StereoInputError) as exc:
+        compute_disparity(left[:, :12], right[:, :12], StereoParams(block_size=5))
+    assert exc.value.reason == "image_too_small"

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phenofuse.geometry import PinholeCamera
-from phenofuse.segment.plant import exr_plant_mask
 from phenofuse.stereo.depth import estimate_ground_distance, height_map, left_points
 from phenofuse.stereo.descriptors import LeafAngles, Trait, height_traits, leaf_angles
 from phenofuse.stereo.disparity import (
@@ -18,6 +17,7 @@ from phenofuse.stereo.disparity import (
     to_8bit_pair,
 )
 from phenofuse.stereo.errors import StereoInputError
+from phenofuse.stereo.mask import adaptive_exr_mask
 from phenofuse.stereo.params import StereoParams
 from phenofuse.stereo.rectify import Rectification, rectify_pair
 
@@ -44,9 +44,14 @@ class StereoResult:
     ground_distance_m : float
         Camera-ground distance used (m).
     ground_method : str
-        ``"config"``, ``"soil_median"`` or ``"depth_p<percentile>"``.
+        ``"config"``, ``"soil_mode"`` or ``"depth_p<percentile>"``.
     plant_mask_source : str
-        ``"given"``, ``"exr"`` (RGB Excess Red) or ``"none"`` (every pixel).
+        ``"given"``, ``"exr"`` (RGB Excess Red, fixed threshold), ``"exr_otsu"`` (adaptive
+        threshold) or ``"none"`` (every pixel).
+    plant_mask : numpy.ndarray
+        Boolean ``H x W`` plant mask used for the traits.
+    binning : int
+        Binning factor used for matching.
     qc : list of str
         Short notes (``disparity_range_widened:64->96``, ``no_ear_mask``...).
     """
@@ -59,6 +64,8 @@ class StereoResult:
     ground_distance_m: float
     ground_method: str
     plant_mask_source: str
+    plant_mask: np.ndarray | None = None
+    binning: int = 1
     qc: list[str] = field(default_factory=list)
 
 
@@ -78,6 +85,15 @@ def _check_inputs(left, right, left_cam: PinholeCamera, right_cam: PinholeCamera
             f"images are {ls[1]}x{ls[0]} px but the left camera is "
             f"{left_cam.width}x{left_cam.height} px",
         )
+
+
+def effective_binning(binning: int, width: int, min_width: int) -> int:
+    """Binning factor actually used: ``binning`` lowered (down to 1) while the binned width
+    would be below ``min_width`` px (0 = never lowered)."""
+    b = max(1, int(binning))
+    while b > 1 and min_width > 0 and width // b < min_width:
+        b -= 1
+    return b
 
 
 def stereo_capture(
@@ -130,14 +146,20 @@ def stereo_capture(
     qc: list[str] = []
     rect = rectification or rectify_pair(left_cam, right_cam, params.rectify_alpha)
     bit_depth = params.bit_depth or infer_bit_depth(left)
-    l8, r8 = to_8bit_pair(left, right, bit_depth, params.contrast_low_pct, params.contrast_high_pct)
+    l8, r8 = to_8bit_pair(
+        left, right, bit_depth, params.contrast_low_pct, params.contrast_high_pct, params.tone
+    )
     rl, rr = rect.rectify(l8, r8)
-    b = params.binning
+    b = effective_binning(params.binning, rl.shape[1], params.min_matching_width_px)
     valid = rect.valid_mask()
     if b > 1:
         rl, rr = bin_image(rl, b), bin_image(rr, b)
         valid = bin_image(valid.astype(np.uint8) * 255, b) == 255
     disp = compute_disparity(rl, rr, params, bit_depth=bit_depth, valid_region=valid)
+    if disp.clamped:
+        qc.append(
+            f"disparity_range_clamped:{disp.requested_num_disparities}->{disp.num_disparities}"
+        )
     if disp.widened:
         qc.append(f"disparity_range_widened:{params.num_disparities}->{disp.num_disparities}")
     points = left_points(disp.disparity, rect, b)
@@ -152,8 +174,10 @@ def stereo_capture(
             )
         mask_source = "given"
     elif img.ndim == 3 and img.shape[2] >= 3:
-        plant = exr_plant_mask(img[..., :3], params.exr_threshold)
-        mask_source = "exr"
+        plant, _, how = adaptive_exr_mask(
+            img[..., :3], params.exr_threshold, params.exr_adaptive, params.exr_max_valley_ratio
+        )
+        mask_source = "exr_otsu" if how == "otsu" else "exr"
     else:
         plant = np.ones(depth.shape, bool)
         mask_source = "none"
@@ -163,10 +187,17 @@ def stereo_capture(
         ground, method = float(params.camera_ground_distance_m), "config"
     else:
         soil = None if mask_source == "none" else ~plant
+        # matched (unfilled) depths: filling spreads the leaves' depth over the soil gaps
+        raw_depth = left_points(disp.raw, rect, b)[..., 2] if disp.fill != "none" else depth
         ground, method = estimate_ground_distance(
-            depth, soil, params.min_soil_fraction, params.ground_fallback_percentile
+            raw_depth,
+            soil,
+            params.min_soil_fraction,
+            params.ground_fallback_percentile,
+            params.ground_mode_bin_m,
+            params.ground_mode_min_share,
         )
-        if method != "soil_median":
+        if method != "soil_mode":
             qc.append(f"ground_distance:{method}")
     height = height_map(depth, ground)
 
@@ -186,16 +217,22 @@ def stereo_capture(
         min_ear_pixels=params.min_ear_pixels,
     )
     leaf = plant if ears is None else plant & ~ears
-    # the 3-D points carry the matching grid's resolution: fit planes on a grid subsampled
-    # by the binning factor (same window in metres, 1/b^2 of the work)
+    # the 3-D points carry the matching grid's resolution: fit planes on the left grid
+    # subsampled by the binning factor; window and stride are metric, at canopy distance
+    z_canopy = traits.get("canopy_distance", (float(np.nanmedian(depth)), "m"))[0]
+    f_grid = 0.5 * (left_cam.K[0, 0] + left_cam.K[1, 1]) / b
+    px_per_m = f_grid / z_canopy if np.isfinite(z_canopy) and z_canopy > 0 else f_grid
+    window = max(3, int(round(params.leaf_angle_window_m * px_per_m)) | 1)
+    stride = max(1, int(round(params.leaf_angle_stride_m * px_per_m)))
     angles = leaf_angles(
         points[::b, ::b],
         leaf[::b, ::b],
-        max(3, params.leaf_angle_window // b) | 1,
+        window,
         params.leaf_angle_min_fraction,
-        max(1, params.leaf_angle_stride // b),
+        stride,
         params.leaf_angle_bin_deg,
         max_residual_m=params.leaf_angle_max_residual_m,
+        max_step_m=params.leaf_angle_max_step_m,
     )
     if np.isfinite(angles.mean_deg):
         traits["leaf_angle_mean"] = (angles.mean_deg, "deg")
@@ -216,5 +253,7 @@ def stereo_capture(
         ground_distance_m=ground,
         ground_method=method,
         plant_mask_source=mask_source,
+        plant_mask=plant,
+        binning=b,
         qc=qc,
     )

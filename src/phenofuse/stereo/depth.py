@@ -9,7 +9,8 @@
   point's ``z`` in the left camera frame.
 * Height ``= camera-ground distance - depth``: the ground is taken perpendicular to the left
   camera's optical axis (nadir pod), at the distance given in the configuration or estimated
-  from visible soil pixels (median of their depths, a robust statistic).
+  from visible soil pixels (the deepest mode of their matched depths, see
+  :func:`estimate_ground_distance`).
 """
 
 from __future__ import annotations
@@ -83,38 +84,83 @@ def left_points(
     return z[..., None] * rectification.left_rays()
 
 
+def deepest_mode(
+    depths: np.ndarray, bin_m: float = 0.004, min_share: float = 0.05, smooth_bins: float = 1.0
+) -> float:
+    """Centre of the deepest mode of a depth sample (m), refined by the median around it.
+
+    The histogram (``bin_m`` bins, Gaussian smoothing of ``smooth_bins`` bins) is searched
+    for local maxima at least ``min_share`` as high as its highest bin; the deepest one is
+    kept and the median of the depths within ``±2 bin_m`` of it returned. NaN when the
+    sample is empty.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    v = np.asarray(depths, np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan")
+    lo, hi = np.percentile(v, [0.1, 99.9])
+    edges = np.arange(lo - bin_m, hi + 2 * bin_m, bin_m)
+    hist, _ = np.histogram(v, bins=edges)
+    h = gaussian_filter1d(hist.astype(float), smooth_bins) if smooth_bins > 0 else hist
+    h = np.r_[0.0, h, 0.0]
+    peaks = np.flatnonzero(
+        (h[1:-1] >= h[:-2]) & (h[1:-1] > h[2:]) & (h[1:-1] >= min_share * h.max())
+    )
+    if peaks.size == 0:
+        return float(np.median(v))
+    centre = 0.5 * (edges[peaks[-1]] + edges[peaks[-1] + 1])
+    near = v[np.abs(v - centre) <= 2 * bin_m]
+    return float(np.median(near)) if near.size else float(centre)
+
+
 def estimate_ground_distance(
     depth: np.ndarray,
     soil_mask: np.ndarray | None,
-    min_soil_fraction: float = 0.05,
+    min_soil_fraction: float = 0.001,
     fallback_percentile: float = 99.0,
+    bin_m: float = 0.004,
+    min_share: float = 0.05,
 ) -> tuple[float, str]:
     """Camera-ground distance from the depth of visible soil.
+
+    Soil seen through the small gaps of a canopy is mostly matched with the depth of the
+    leaves around it (textureless shaded soil, the matching window straddling the gap), so
+    the median of all soil depths lies centimetres above the ground. The ground is the
+    *deepest mode* of the soil depths (:func:`deepest_mode`): the soil of the larger gaps,
+    matched correctly, forms a peak behind the leaf-contaminated rest.
 
     Parameters
     ----------
     depth
-        float32 depth map (m), NaN = none.
+        float32 depth map (m), NaN = none (preferably unfilled matches).
     soil_mask
         Boolean mask of soil (non-plant) pixels, or None when unknown.
     min_soil_fraction
-        Share of the image that must be soil with a depth for the soil estimate.
+        Share of the image that the soil pixels of the deepest mode (within ±2 bins) must
+        cover for the soil estimate.
     fallback_percentile
         Percentile of all valid depths used otherwise (the deepest surfaces seen).
+    bin_m, min_share
+        Histogram bin (m) and smallest relative height of the deepest mode.
 
     Returns
     -------
     distance : float
         Camera-ground distance (m), NaN when no depth at all is available.
     method : str
-        ``"soil_median"`` (median depth of soil pixels) or ``"depth_p<percentile>"``
+        ``"soil_mode"`` (deepest mode of soil depths), ``"depth_p<percentile>"``
         (fallback) or ``"unavailable"``.
     """
     finite = np.isfinite(depth)
     if soil_mask is not None:
-        soil = finite & soil_mask
-        if soil.sum() >= min_soil_fraction * depth.size and soil.any():
-            return float(np.median(depth[soil])), "soil_median"
+        soil = np.asarray(depth)[finite & soil_mask]
+        if soil.size >= min_soil_fraction * depth.size and soil.size:
+            g = deepest_mode(soil, bin_m, min_share)
+            support = np.count_nonzero(np.abs(soil - g) <= 2 * bin_m)
+            if np.isfinite(g) and support >= min_soil_fraction * depth.size:
+                return g, "soil_mode"
     if not finite.any():
         return float("nan"), "unavailable"
     p = float(np.percentile(depth[finite], fallback_percentile))

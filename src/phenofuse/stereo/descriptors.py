@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -34,12 +34,16 @@ class LeafAngles:
         Edges of the distribution's bins (deg, 0-90).
     fractions : numpy.ndarray
         Share of fitted planes in each bin (sums to 1 when any plane was fitted).
+    centres : numpy.ndarray
+        int ``N x 2`` (row, column) of each fitted window's centre in the grid of the
+        points given to :func:`leaf_angles` (same order as ``angles_deg``).
     """
 
     mean_deg: float
     angles_deg: np.ndarray
     bin_edges_deg: np.ndarray
     fractions: np.ndarray
+    centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
 
 
 def height_descriptors(
@@ -128,17 +132,62 @@ def plausible_height_pct(
     return float(100.0 * np.count_nonzero(ok) / n)
 
 
+def surface_segments(points: np.ndarray, mask: np.ndarray, max_step_m: float) -> np.ndarray:
+    """Split a mask into smooth surface pieces at depth steps.
+
+    A pixel whose depth differs by more than ``max_step_m`` from one of its 4 neighbours
+    lies on a depth step (a leaf seen in front of another, or of the soil) and is left
+    out; the connected components of what remains are the pieces.
+
+    Parameters
+    ----------
+    points
+        float32 ``H x W x 3`` points (m), NaN = none.
+    mask
+        Boolean ``H x W`` mask (e.g. leaves).
+    max_step_m
+        Largest depth difference between neighbouring pixels of one surface (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        int32 ``H x W`` labels, 0 = not part of any piece.
+    """
+    z = np.asarray(points)[..., 2]
+    use = np.asarray(mask, bool) & np.isfinite(z)
+    zf = np.where(use, z, np.nan)
+    step = np.zeros(use.shape, bool)
+    with np.errstate(invalid="ignore"):
+        dx = ~(np.abs(zf[:, 1:] - zf[:, :-1]) <= max_step_m)  # NaN neighbour = step
+        dy = ~(np.abs(zf[1:, :] - zf[:-1, :]) <= max_step_m)
+    step[:, 1:] |= dx
+    step[:, :-1] |= dx
+    step[1:, :] |= dy
+    step[:-1, :] |= dy
+    inner = use & ~step
+    _, labels = cv2.connectedComponents(inner.astype(np.uint8), connectivity=4)
+    return labels.astype(np.int32)
+
+
 def leaf_angles(
     points: np.ndarray,
     leaf_mask: np.ndarray,
-    window: int = 31,
-    min_fraction: float = 0.6,
-    stride: int = 4,
+    window: int = 11,
+    min_fraction: float = 0.5,
+    stride: int = 2,
     bin_deg: float = 10.0,
     up: np.ndarray | None = None,
-    max_residual_m: float | None = 0.002,
+    max_residual_m: float | None = None,
+    max_step_m: float | None = 0.004,
 ) -> LeafAngles:
     """Leaf zenith angles from planes fitted to the 3-D points of leaf pixels.
+
+    The leaf mask is first cut into smooth surface pieces at depth steps
+    (:func:`surface_segments`); each plane is fitted (total least squares) to the points of
+    a ``window x window`` neighbourhood that belong to the same piece as the window's
+    centre. Without the cut, a window holding two overlapping leaves (or a leaf and the
+    ground) is fitted by a steep plane joining the two layers, which biases the mean angle
+    towards 90° (in a dense canopy most windows hold several layers).
 
     Parameters
     ----------
@@ -147,9 +196,9 @@ def leaf_angles(
     leaf_mask
         Boolean ``H x W`` leaf mask.
     window
-        Side of the square pixel window fitted by one plane (px).
+        Side of the square pixel window fitted by one plane (px, odd).
     min_fraction
-        Share of the window that must be leaf pixels with a point.
+        Share of the window that must be points of the centre's piece.
     stride
         Planes are fitted around every ``stride``-th pixel in x and y.
     bin_deg
@@ -158,62 +207,79 @@ def leaf_angles(
         Vertical direction in the points' frame; default ``(0, 0, 1)`` (nadir camera: the
         optical axis is vertical).
     max_residual_m
-        Windows whose points lie farther than this from their plane (RMS, m) are not planar
-        (a depth edge, mixed surfaces) and are left out; None keeps every fit.
+        Windows whose points lie farther than this from their plane (RMS, m) are left out;
+        None keeps every fit.
+    max_step_m
+        Depth step between neighbouring pixels that separates two surfaces (m); None fits
+        every leaf point of the window (no cut).
 
     Returns
     -------
     LeafAngles
     """
     up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, float) / np.linalg.norm(up)
-    pts = np.asarray(points)
-    use = leaf_mask & np.all(np.isfinite(pts), axis=2)
+    pts = np.asarray(points, np.float32)
+    mask = np.asarray(leaf_mask, bool)
     edges = np.arange(0.0, 90.0 + 1e-9, bin_deg)
     if edges[-1] < 90.0:
         edges = np.r_[edges, 90.0]
+    empty = LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
+    finite = np.all(np.isfinite(pts), axis=2)
+    use = mask & finite
     if not use.any():
-        return LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
-    # Centre on the mean leaf point so that float64 sums keep their precision; window
-    # sums come from integral images, read only at the sampled window centres.
-    centre = pts[use].mean(axis=0).astype(np.float64)
-    H, W = use.shape
+        return empty
+    if max_step_m is not None:
+        labels = surface_segments(pts, use, max_step_m)
+    else:
+        labels = use.astype(np.int32)
+    window = max(3, int(window) | 1)
     r = window // 2
+    H, W = use.shape
     cy, cx = np.mgrid[stride // 2 : H : stride, stride // 2 : W : stride]
-    keep = use[cy, cx]
+    keep = labels[cy, cx] > 0
     cy, cx = cy[keep], cx[keep]
-    y0, y1 = np.clip(cy - r, 0, H), np.clip(cy + r + 1, 0, H)
-    x0, x1 = np.clip(cx - r, 0, W), np.clip(cx + r + 1, 0, W)
-
-    def window_sum(a: np.ndarray) -> np.ndarray:
-        ii = cv2.integral(a, sdepth=cv2.CV_64F)
-        return ii[y1, x1] - ii[y0, x1] - ii[y1, x0] + ii[y0, x0]
-
-    n = window_sum(use.astype(np.float64))
-    ok = n >= min_fraction * window * window
-    if not ok.any():
-        return LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
-    cy, cx, y0, y1, x0, x1, n = cy[ok], cx[ok], y0[ok], y1[ok], x0[ok], x1[ok], n[ok]
-    p = [
-        np.where(use, pts[..., k] - np.float32(centre[k]), 0.0).astype(np.float64) for k in range(3)
-    ]
-    s = [window_sum(p[k]) / n for k in range(3)]
-    cov = np.empty((n.size, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            c = window_sum(p[i] * p[j]) / n - s[i] * s[j]
-            cov[:, i, j] = c
-            cov[:, j, i] = c
-    vals, vecs = np.linalg.eigh(cov)
-    normals = vecs[:, :, 0]
+    if cy.size == 0:
+        return empty
+    centre = pts[use].mean(axis=0)
+    lab = np.pad(labels, r, constant_values=0)
+    p = np.pad(np.where(use[..., None], pts - centre, 0.0), ((r, r), (r, r), (0, 0)))
+    need = min_fraction * window * window
+    normals, resid, kept = [], [], []
+    chunk = max(1, 2_000_000 // (window * window))
+    lab_w = np.lib.stride_tricks.sliding_window_view(lab, (window, window))
+    p_w = np.lib.stride_tricks.sliding_window_view(p, (window, window), axis=(0, 1))
+    for i in range(0, cy.size, chunk):
+        yy, xx = cy[i : i + chunk], cx[i : i + chunk]
+        same = lab_w[yy, xx] == labels[yy, xx][:, None, None]  # (n, w, w)
+        n = same.sum(axis=(1, 2)).astype(np.float64)
+        ok = n >= need
+        if not ok.any():
+            continue
+        same, n, yy, xx = same[ok], n[ok], yy[ok], xx[ok]
+        q = p_w[yy, xx].astype(np.float64) * same[:, None]  # (n, 3, w, w)
+        q = q.reshape(q.shape[0], 3, -1)
+        mean = q.sum(axis=2) / n[:, None]
+        cov = np.einsum("nip,njp->nij", q, q) / n[:, None, None] - mean[:, :, None] * mean[:, None]
+        vals, vecs = np.linalg.eigh(cov)
+        normals.append(vecs[:, :, 0])
+        resid.append(np.sqrt(np.maximum(vals[:, 0], 0.0)))
+        kept.append(np.column_stack([yy, xx]))
+    if not normals:
+        return empty
+    nrm = np.concatenate(normals)
+    res = np.concatenate(resid)
+    centres = np.concatenate(kept)
     if max_residual_m is not None:
-        planar = np.sqrt(np.maximum(vals[:, 0], 0.0)) <= max_residual_m
-        normals = normals[planar]
-        if normals.shape[0] == 0:
-            return LeafAngles(float("nan"), np.zeros(0), edges, np.zeros(len(edges) - 1))
-    cosang = np.clip(np.abs(normals @ up), 0.0, 1.0)
+        planar = res <= max_residual_m
+        nrm, centres = nrm[planar], centres[planar]
+        if nrm.shape[0] == 0:
+            return empty
+    cosang = np.clip(np.abs(nrm @ up), 0.0, 1.0)
     angles = np.degrees(np.arccos(cosang))
     hist, _ = np.histogram(angles, bins=edges)
-    return LeafAngles(float(angles.mean()), angles, edges, hist / max(1, hist.sum()))
+    return LeafAngles(
+        float(angles.mean()), angles, edges, hist / max(1, hist.sum()), centres.astype(int)
+    )
 
 
 def height_traits(

@@ -1,14 +1,21 @@
 """Disparity of a rectified pair: 8-bit conversion, SGBM, range widening, gap filling.
 
 * Input deeper than 8 bits (OpenCV SGBM only matches 8-bit images) is converted with a
-  *contrast-preserving* linear stretch: the ``contrast_low_pct`` and ``contrast_high_pct``
-  percentiles of the two images together are mapped to 0 and 255, and the same mapping is
-  applied to both views. A plain bit shift (``x >> 4`` for 12-bit) would keep an
-  under-exposed canopy in a few dozen grey levels; the stretch spreads the levels actually
-  used over the full 8-bit range, and applying one mapping to both views keeps the
-  photometric consistency the matcher relies on.
+  *contrast-preserving* stretch: by default the square root of the grey level (``tone =
+  "sqrt"``) is stretched linearly so that the ``contrast_low_pct`` and
+  ``contrast_high_pct`` percentiles of the two images together map to 0 and 255, and the
+  same mapping is applied to both views. A plain bit shift (``x >> 4`` for 12-bit) would
+  keep an under-exposed canopy in a few dozen grey levels; the stretch spreads the levels
+  actually used over the full 8-bit range, and one mapping for both views keeps the
+  photometric consistency the matcher relies on. The square root equalises shot noise
+  (Anscombe) and gives shaded leaves and soil, a tenth as bright as sunlit leaves under a
+  clear sky, three times more grey levels than a linear stretch.
 * SGBM (Hirschmüller 2008, ``cv2.StereoSGBM``) with the left-right consistency check
-  (``disp12MaxDiff``), speckle removal and the uniqueness test.
+  (``disp12MaxDiff``), speckle removal and the uniqueness test. The pair is padded with
+  ``min_disparity + num_disparities`` black columns before matching (SGBM leaves that many
+  columns on the left of its input unmatched), so every left pixel whose match lies in the
+  right image gets a disparity; the range is clamped to the image width (a range wider than
+  the image makes OpenCV fail with an "insufficient memory" error).
 * The disparity range is widened and matching repeated while the histogram of valid
   disparities piles up at its upper limit (thesis Ch. IV §3.2).
 * Gaps are filled by the WLS filter (``cv2.ximgproc``, Min et al. 2014), by Yun's
@@ -53,6 +60,9 @@ class DisparityResult:
         SGBM block size used (px).
     fill : str
         Gap-filling mode applied.
+    requested_num_disparities : int or None
+        Range asked for; larger than the initial range used when it was clamped to the
+        image width.
     """
 
     disparity: np.ndarray
@@ -62,6 +72,16 @@ class DisparityResult:
     widened: int
     block_size: int
     fill: str
+    requested_num_disparities: int | None = None
+
+    @property
+    def clamped(self) -> bool:
+        """The requested range was wider than the image and was clamped."""
+        return (
+            self.requested_num_disparities is not None
+            and self.widened == 0
+            and self.num_disparities < self.requested_num_disparities
+        )
 
     @property
     def raw_valid_fraction(self) -> float:
@@ -103,12 +123,14 @@ def to_8bit_pair(
     bit_depth: int | None = None,
     low_pct: float = 0.5,
     high_pct: float = 99.5,
+    tone: str = "sqrt",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Convert a grey (or RGB) pair to 8-bit grey images for matching.
 
-    8-bit input is converted to grey only. Deeper input is stretched linearly so that the
-    ``low_pct`` and ``high_pct`` percentiles of both images together map to 0 and 255 (one
-    mapping for both views; see the module docstring).
+    8-bit input is converted to grey only. Deeper input is passed through the tone curve
+    (``"sqrt"`` or ``"linear"``) and stretched linearly so that the ``low_pct`` and
+    ``high_pct`` percentiles of both images together map to 0 and 255 (one mapping for
+    both views; see the module docstring).
 
     Parameters
     ----------
@@ -118,6 +140,9 @@ def to_8bit_pair(
         Bits per sample; None = from the dtype.
     low_pct, high_pct
         Percentiles (%) mapped to 0 and 255 for > 8-bit input.
+    tone
+        Tone curve applied to > 8-bit input before the stretch: ``"sqrt"`` (square root,
+        equalises shot noise) or ``"linear"``.
 
     Returns
     -------
@@ -131,8 +156,10 @@ def to_8bit_pair(
     """
     depth = infer_bit_depth(left) if bit_depth is None else bit_depth
     la, ra = np.asarray(left), np.asarray(right)
+    if tone not in ("sqrt", "linear"):
+        raise ValueError(f"tone must be 'sqrt' or 'linear', got {tone!r}")
     if la.dtype == np.uint16 and ra.dtype == np.uint16:
-        return _uint16_to_8bit(la, ra, low_pct, high_pct)
+        return _uint16_to_8bit(la, ra, low_pct, high_pct, tone)
     gl, gr = to_grey(left), to_grey(right)
     for name, g in (("left", gl), ("right", gr)):
         if not np.isfinite(g).any() or float(np.nanmax(g)) <= float(np.nanmin(g)):
@@ -142,6 +169,8 @@ def to_8bit_pair(
             np.clip(np.rint(gl), 0, 255).astype(np.uint8),
             np.clip(np.rint(gr), 0, 255).astype(np.uint8),
         )
+    if tone == "sqrt":
+        gl, gr = np.sqrt(np.maximum(gl, 0.0)), np.sqrt(np.maximum(gr, 0.0))
     step = max(1, int(np.sqrt(gl.size / 250_000)))
     sample = np.concatenate([gl[::step, ::step].ravel(), gr[::step, ::step].ravel()])
     lo, hi = np.nanpercentile(sample, [low_pct, high_pct])
@@ -166,7 +195,7 @@ def _grey16(img: np.ndarray, name: str) -> np.ndarray:
 
 
 def _uint16_to_8bit(
-    left: np.ndarray, right: np.ndarray, low_pct: float, high_pct: float
+    left: np.ndarray, right: np.ndarray, low_pct: float, high_pct: float, tone: str = "sqrt"
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`to_8bit_pair` for uint16 input through a 65536-entry look-up table."""
     gl, gr = _grey16(left, "left"), _grey16(right, "right")
@@ -175,10 +204,13 @@ def _uint16_to_8bit(
             raise StereoInputError("blank_image", f"the {name} image holds a single value")
     step = max(1, int(np.sqrt(gl.size / 250_000)))
     sample = np.concatenate([gl[::step, ::step].ravel(), gr[::step, ::step].ravel()])
+    levels = np.arange(65536, dtype=np.float64)
+    if tone == "sqrt":
+        levels = np.sqrt(levels)
+    sample = levels[sample]
     lo, hi = np.percentile(sample, [low_pct, high_pct])
     if hi <= lo:
         lo, hi = float(sample.min()), float(sample.max())
-    levels = np.arange(65536, dtype=np.float64)
     lut = np.clip(np.rint((levels - lo) * 255.0 / (hi - lo)), 0, 255).astype(np.uint8)
     return lut[gl], lut[gr]
 
@@ -206,11 +238,38 @@ def _matcher(params: StereoParams, block: int, min_d: int, num_d: int):
         P1=int(p1),
         P2=int(max(p2, p1 + 1)),
         disp12MaxDiff=int(params.lr_max_diff),
+        preFilterCap=int(params.pre_filter_cap),
         uniquenessRatio=int(params.uniqueness_ratio),
         speckleWindowSize=int(params.speckle_window_size),
         speckleRange=int(params.speckle_range),
         mode=_MODES[params.mode],
     )
+
+
+def _pad(image: np.ndarray, pad: int, right_side: bool, value: float = 0) -> np.ndarray:
+    """``pad`` constant columns on the left (and on the right when ``right_side``)."""
+    if pad <= 0:
+        return image
+    return cv2.copyMakeBorder(
+        image, 0, 0, pad, pad if right_side else 0, cv2.BORDER_CONSTANT, value=value
+    )
+
+
+def _padded_compute(
+    matcher, first: np.ndarray, second: np.ndarray, pad: int, right_side: bool, swap=False
+) -> np.ndarray:
+    """``matcher.compute(first, second)`` on padded images.
+
+    SGBM gives no disparity in the ``min_disparity + num_disparities`` first columns of
+    its input; black padding columns move that band out of the image. For the left view
+    (``swap=False``) the result is cropped back to the image; the right matcher's result
+    (``swap=True``) is returned padded, in the padded frame the WLS filter works in.
+    """
+    pad = max(0, int(pad))
+    out = matcher.compute(_pad(first, pad, right_side), _pad(second, pad, right_side))
+    if swap:
+        return out
+    return out[:, pad : pad + first.shape[1]]
 
 
 def _to_float(raw: np.ndarray, min_d: int) -> np.ndarray:
@@ -384,7 +443,9 @@ def compute_disparity(
     Raises
     ------
     StereoInputError
-        ``bad_shape``, ``size_mismatch``, ``blank_image`` or ``no_matches``.
+        ``bad_shape``, ``size_mismatch``, ``blank_image``, ``image_too_small`` (the
+        matching grid is narrower than a 16-px range or smaller than the block) or
+        ``no_matches``.
     """
     left = np.asarray(left)
     right = np.asarray(right)
@@ -401,17 +462,28 @@ def compute_disparity(
     block = params.sgbm_block_size(bit_depth)
     min_d = int(params.min_disparity)
     num_d = int(params.num_disparities)
+    h, w = left.shape
+    if min(h, w) < block or w - min_d < 16:
+        raise StereoInputError(
+            "image_too_small",
+            f"a {w} x {h} px matching grid cannot hold the {block}-px SGBM block and a "
+            f"16-px disparity range from {min_d} px (lower the binning)",
+        )
+    # disparities >= the width match nothing: clamp the range (OpenCV fails otherwise)
+    cap = 16 * ((w - min_d) // 16)
+    requested = num_d
+    num_d = min(num_d, cap)
     widened = 0
+    pad_right = params.fill == "wls"
     while True:
         matcher = _matcher(params, block, min_d, num_d)
-        raw_left = matcher.compute(left, right)
+        raw_left = _padded_compute(matcher, left, right, min_d + num_d, False)
         raw = _to_float(raw_left, min_d)
         if valid_region is not None:
             raw[~valid_region] = np.nan
         if (
             params.auto_widen
-            and num_d + params.widen_step <= params.max_num_disparities
-            and num_d + params.widen_step < left.shape[1]
+            and num_d + params.widen_step <= min(params.max_num_disparities, cap)
             and piles_up_at_limit(raw, min_d + num_d - 1, params.widen_fraction)
         ):
             num_d += params.widen_step
@@ -426,13 +498,20 @@ def compute_disparity(
             np.int16
         )
     if params.fill == "wls":
+        pad = min_d + num_d
         right_matcher = cv2.ximgproc.createRightMatcher(matcher)
-        raw_right = right_matcher.compute(right, left)
+        raw_right = _padded_compute(right_matcher, right, left, pad, pad_right, swap=True)
         wls = cv2.ximgproc.createDisparityWLSFilter(matcher)
         wls.setLambda(float(params.wls_lambda))
         wls.setSigmaColor(float(params.wls_sigma_color))
-        filtered = wls.filter(raw_left, left, disparity_map_right=raw_right, right_view=right)
-        disp = _to_float(filtered, min_d)
+        lp, rp = _pad(left, pad, pad_right), _pad(right, pad, pad_right)
+        filtered = wls.filter(
+            _pad(raw_left, pad, pad_right, (min_d - 1) * 16),
+            lp,
+            disparity_map_right=raw_right,
+            right_view=rp,
+        )
+        disp = _to_float(filtered[:, pad : pad + w], min_d)
         if valid_region is not None:
             disp[~valid_region] = np.nan
     elif params.fill == "yun":
@@ -449,6 +528,7 @@ def compute_disparity(
         widened=widened,
         block_size=block,
         fill=params.fill,
+        requested_num_disparities=requested,
     )
 
 

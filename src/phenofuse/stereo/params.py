@@ -42,28 +42,48 @@ class StereoParams(Section):
         gt=50,
         le=100,
     )
+    tone: Literal["sqrt", "linear"] = field(
+        "sqrt",
+        description="Tone curve applied to > 8-bit input before the 8-bit stretch: sqrt "
+        "(equalises shot noise, keeps texture in shadows) or linear",
+    )
     binning: int = field(
         2,
         description="Average the rectified grey images over binning x binning squares before "
-        "matching (thesis: 2 -> 1280 x 1024); 1 = full resolution",
+        "matching (thesis: 2 -> 1280 x 1024); 1 = full resolution; lowered automatically so "
+        "that the matching grid keeps min_matching_width_px",
         ge=1,
         le=8,
     )
+    min_matching_width_px: int = field(
+        1280,
+        description="Binning is lowered (down to 1) while the binned width would fall below "
+        "this: a 640-px image is matched unbinned, a 2560-px one at 1280 px; 0 = always bin",
+        unit="px",
+        ge=0,
+    )
     rectify_alpha: float = field(
-        0.0,
-        description="cv2.stereoRectify free scaling: 0 = only valid pixels, 1 = all source "
-        "pixels kept",
+        1.0,
+        description="cv2.stereoRectify free scaling: 1 = every source pixel kept (black "
+        "borders are masked out), 0 = only valid pixels (crops the field of view when the "
+        "pixels are not square, fx != fy)",
         ge=-1,
         le=1,
     )
 
     # SGBM -------------------------------------------------------------------------------
     block_size_8bit: int = field(
-        9, description="SGBM matching block for 8-bit input (thesis optimum)", unit="px", ge=1
+        5,
+        description="SGBM matching block for 8-bit input (thesis: 9 px on real leaves; 5 px "
+        "follows the 5-15 mm wide leaves of the 1-mm matching grid, see docs/stereo.md)",
+        unit="px",
+        ge=1,
     )
     block_size_high_bit: int = field(
-        15,
-        description="SGBM matching block for input deeper than 8 bits (thesis: 15 for 12-bit)",
+        5,
+        description="SGBM matching block for input deeper than 8 bits (thesis: 15 px after "
+        "a bit-shift conversion; the square-root stretch keeps the contrast that the large "
+        "block made up for)",
         unit="px",
         ge=1,
     )
@@ -82,6 +102,13 @@ class StereoParams(Section):
         None,
         description="SGBM penalty for larger disparity changes; None = 32 * block_size^2",
         ge=0,
+    )
+    pre_filter_cap: int = field(
+        63,
+        description="SGBM pre-filter cap: the x-derivative used by the matching cost is "
+        "clipped to +-cap (63 = OpenCV's largest, keeps the contrast of leaf edges)",
+        ge=1,
+        le=63,
     )
     uniqueness_ratio: int = field(
         5, description="SGBM uniqueness margin (thesis: 5)", unit="%", ge=0, le=100
@@ -165,7 +192,7 @@ class StereoParams(Section):
         le=1,
     )
     yun_iterations: int = field(
-        3, description="Filling passes (each pass can use pixels filled by the previous)", ge=1
+        6, description="Filling passes (each pass can use pixels filled by the previous)", ge=1
     )
 
     # Depth and height --------------------------------------------------------------------
@@ -177,10 +204,26 @@ class StereoParams(Section):
         gt=0,
     )
     min_soil_fraction: float = field(
-        0.05,
-        description="Share of the image that must be soil with a valid depth before the ground "
-        "distance is estimated from soil (else from the deepest valid pixels)",
+        0.001,
+        description="Share of the image that must be soil with a matched depth, in the "
+        "deepest soil mode, before the ground distance is taken from soil (else from the "
+        "deepest valid pixels)",
         ge=0,
+        le=1,
+    )
+    ground_mode_bin_m: float = field(
+        0.004,
+        description="Bin width of the histogram of soil depths whose deepest mode is the "
+        "ground (soil seen through small gaps takes the depth of the leaves in front, so the "
+        "median of all soil depths is too near)",
+        unit="m",
+        gt=0,
+    )
+    ground_mode_min_share: float = field(
+        0.05,
+        description="Smallest height of the deepest soil-depth mode, relative to the "
+        "highest mode, for it to count as the ground",
+        gt=0,
         le=1,
     )
     ground_fallback_percentile: float = field(
@@ -193,8 +236,22 @@ class StereoParams(Section):
     )
     exr_threshold: float = field(
         0.05,
-        description="Excess Red threshold of the RGB plant mask used when no plant mask is given",
+        description="Excess Red threshold of the RGB plant mask used when no plant mask is "
+        "given (thesis, on relative reflectance); see exr_adaptive",
         ge=-1,
+        le=1,
+    )
+    exr_adaptive: bool = field(
+        True,
+        description="Threshold ExR at Otsu's value when its histogram is bimodal: on raw "
+        "digital numbers the unequal channel irradiances shift ExR (soil falls below 0.05); "
+        "the fixed exr_threshold is used when the histogram is not bimodal",
+    )
+    exr_max_valley_ratio: float = field(
+        0.7,
+        description="The adaptive ExR threshold is used when the smoothed histogram at Otsu's "
+        "value is at most this share of the lower of its two modes (a clear valley)",
+        ge=0,
         le=1,
     )
     plausible_min_distance_m: float = field(
@@ -206,31 +263,38 @@ class StereoParams(Section):
     )
 
     # 3-D descriptors ---------------------------------------------------------------------
-    leaf_angle_window: int = field(
-        31,
-        description="Side of the pixel window (original left grid) whose 3-D leaf points are "
-        "fitted by a plane; evaluated on the matching grid (divided by the binning)",
-        unit="px",
-        ge=3,
-    )
-    leaf_angle_min_fraction: float = field(
-        0.6,
-        description="Share of the window that must be leaf pixels with a depth to fit a plane",
-        gt=0,
-        le=1,
-    )
-    leaf_angle_max_residual_m: float | None = field(
-        0.002,
-        description="Plane fits whose points deviate more than this from the plane (RMS) are "
-        "discarded (depth edges, mixed surfaces); None keeps all",
+    leaf_angle_window_m: float = field(
+        0.007,
+        description="Side of the window whose 3-D leaf points are fitted by a plane, at the "
+        "canopy distance (converted to px of the matching grid, at least 3 px)",
         unit="m",
         gt=0,
     )
-    leaf_angle_stride: int = field(
-        8,
-        description="Plane fits are evaluated every stride pixels (original grid)",
-        unit="px",
-        ge=1,
+    leaf_angle_min_fraction: float = field(
+        0.5,
+        description="Share of the window that must be points of the centre's leaf surface",
+        gt=0,
+        le=1,
+    )
+    leaf_angle_max_step_m: float | None = field(
+        0.004,
+        description="Depth step between neighbouring points that separates two surfaces "
+        "(a leaf over another); windows fit only the centre's surface; None = no cut",
+        unit="m",
+        gt=0,
+    )
+    leaf_angle_max_residual_m: float | None = field(
+        None,
+        description="Plane fits whose points deviate more than this from the plane (RMS) are "
+        "discarded; None keeps all",
+        unit="m",
+        gt=0,
+    )
+    leaf_angle_stride_m: float = field(
+        0.004,
+        description="Distance between the centres of the plane fits at the canopy distance",
+        unit="m",
+        gt=0,
     )
     leaf_angle_bin_deg: float = field(
         10.0, description="Bin width of the leaf zenith-angle distribution", unit="deg", gt=0, le=90

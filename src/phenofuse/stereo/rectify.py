@@ -87,11 +87,18 @@ class Rectification:
         return out[0], out[1]
 
     def valid_mask(self) -> np.ndarray:
-        """Boolean ``H x W`` mask of rectified left pixels that both rectified views cover."""
-        mask = np.zeros((self.height, self.width), bool)
-        x, y, w, h = self.roi_left
-        mask[y : y + h, x : x + w] = True
-        return mask
+        """Boolean ``H x W`` mask of rectified left pixels that come from inside the
+        original left image (bilinear sources all inside; cached).
+
+        With ``alpha = 1`` the rectified image keeps every original pixel and has black
+        borders (where the rectified view looks beyond the sensor); those are left out.
+        """
+        if "valid" not in self._maps:
+            m1, m2 = self._remap_tables("left")
+            ones = np.full((self.height, self.width), 255, np.uint8)
+            cover = cv2.remap(ones, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            self._maps["valid"] = cover == 255
+        return self._maps["valid"]
 
     def left_rectified_coords(self) -> np.ndarray:
         """Rectified position of every original left pixel.

@@ -1,0 +1,509 @@
+"""``phenofuse calibrate intrinsics`` and ``phenofuse calibrate stereo`` (SPEC §1).
+
+Both commands read target images (chessboard or heated-disk plate), calibrate with
+:mod:`phenofuse.calibrate.intrinsics`, print the mean reprojection error per camera and
+per image and name the rejected images, and write the result into ``rig.toml``:
+
+* ``intrinsics``: ``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy``, ``distortion`` of
+  ``[cameras.NAME]`` (and ``hfov_deg`` / ``vfov_deg`` when the file gives them, recomputed
+  from the new focal lengths);
+* ``stereo``: the same keys for both cameras of ``[stereo]`` plus the right camera's
+  ``position_mm`` / ``rotation_deg`` (from the left camera's pose in the file and the
+  calibrated left -> right pose).
+
+Every other key of the file is kept (comments are not: the file is re-serialised). The file
+is written atomically with ``tomli_w`` after the old one is copied to ``rig.toml.bak``;
+``--dry-run`` prints without writing.
+
+Image naming: a folder or glob may hold the images of several cameras, as the simulator's
+``--preset calibration`` writes them (``calibration/chessboard/rgb_view_03_rgb_left.tif``);
+images whose stem ends with ``_<camera>`` are then kept. Stereo pairs are matched by the
+stem with the camera name removed (``rgb_view_03``).
+
+The ``*_files`` functions are the pure-ish entry points (read files, calibrate, return
+results; they write only when asked); the Typer commands print and set the exit status
+(2 on bad input, with the error's ``reason``).
+"""
+
+from __future__ import annotations
+
+import glob as globmod
+import math
+import os
+import shutil
+import tempfile
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import typer
+
+from phenofuse.calibrate.intrinsics import (
+    CalibrationError,
+    IntrinsicsResult,
+    StereoCalibrationResult,
+    calibrate_intrinsics,
+    calibrate_stereo,
+)
+from phenofuse.calibrate.targets import ChessboardTarget, DiskTarget, Target
+
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp")
+
+
+# ------------------------------------------------------------------------------ inputs
+def resolve_images(specs: Sequence[str | Path], camera: str | None = None) -> list[Path]:
+    """Image files named by files, folders or glob patterns, sorted, without duplicates.
+
+    Parameters
+    ----------
+    specs
+        Files, folders (their images, not recursive) or glob patterns.
+    camera
+        When the images found belong to several cameras, keep those whose stem ends with
+        ``_<camera>`` (or is ``<camera>``); when none does, keep all.
+
+    Raises
+    ------
+    CalibrationError
+        ``no_images`` when nothing matches.
+    """
+    found: list[Path] = []
+    for spec in specs:
+        p = Path(spec)
+        if p.is_dir():
+            found += [f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES]
+        elif p.is_file():
+            found.append(p)
+        else:
+            found += [
+                Path(f) for f in globmod.glob(str(spec)) if Path(f).suffix.lower() in IMAGE_SUFFIXES
+            ]
+    files = sorted({f.resolve() for f in found})
+    if camera:
+        own = [f for f in files if f.stem == camera or f.stem.endswith(f"_{camera}")]
+        if own:
+            files = own
+    if not files:
+        raise CalibrationError(
+            "no_images", f"no image found in {', '.join(map(str, specs)) or 'nothing'}"
+        )
+    return files
+
+
+def view_key(path: Path, camera: str) -> str:
+    """Stem of an image without its camera name (``rgb_view_03_rgb_left`` -> ``rgb_view_03``)."""
+    stem = path.stem
+    for token in (f"_{camera}", camera):
+        if stem.endswith(token) and len(stem) > len(token):
+            return stem[: -len(token)].rstrip("_-")
+    return stem
+
+
+def pair_images(
+    left: Sequence[Path], right: Sequence[Path], left_name: str, right_name: str
+) -> list[tuple[str, Path, Path]]:
+    """Match left and right images by view key.
+
+    Raises
+    ------
+    CalibrationError
+        ``missing_image`` when a view has only one of its two images.
+    """
+    lk = {view_key(p, left_name): p for p in left}
+    rk = {view_key(p, right_name): p for p in right}
+    only_l, only_r = sorted(set(lk) - set(rk)), sorted(set(rk) - set(lk))
+    if only_l or only_r:
+        parts = []
+        if only_l:
+            parts.append(f"no right image for {', '.join(lk[k].name for k in only_l)}")
+        if only_r:
+            parts.append(f"no left image for {', '.join(rk[k].name for k in only_r)}")
+        raise CalibrationError("missing_image", "; ".join(parts))
+    return [(k, lk[k], rk[k]) for k in sorted(lk)]
+
+
+def _read(path: Path) -> np.ndarray:
+    from phenofuse.io.images import InputError, read_image
+
+    try:
+        if path.suffix.lower() in (".tif", ".tiff"):
+            img = read_image(path, path.stem)
+        else:
+            import cv2
+
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise CalibrationError("unreadable", f"{path}: not a readable image")
+            if img.ndim == 3:
+                img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
+    except InputError as exc:
+        raise CalibrationError("unreadable", exc.message) from exc
+    a = np.asarray(img)
+    if a.size == 0 or float(np.nanmax(a)) <= float(np.nanmin(a)):
+        raise CalibrationError(
+            "blank_image", f"{path.name} holds a single value (lens cap? all-black frame)"
+        )
+    return a
+
+
+def make_target(
+    target: Literal["chessboard", "disks"],
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+) -> Target:
+    """The calibration target: a chessboard of ``cols x rows`` squares of ``square_mm``
+    (default 10 x 7, 26 mm) or the disk plate with ``rows x cols`` disks (default 3 x 4,
+    ``square_mm`` = disk diameter and gap, default 40 mm)."""
+    if target == "chessboard":
+        return ChessboardTarget(cols or 10, rows or 7, square_mm or 26.0)
+    if target == "disks":
+        size = square_mm or 40.0
+        return DiskTarget(rows or 3, cols or 4, size, size)
+    raise CalibrationError("bad_target", f"target must be chessboard or disks, got {target!r}")
+
+
+# ------------------------------------------------------------------------------ rig.toml
+def _load_toml(path: Path) -> dict:
+    if not path.is_file():
+        raise CalibrationError("missing_rig", f"{path}: rig.toml not found")
+    with path.open("rb") as f:
+        return tomllib.load(f)
+
+
+def _camera_table(rig: dict, name: str, path: Path) -> dict:
+    cams = rig.get("cameras", {})
+    if name not in cams:
+        raise CalibrationError(
+            "unknown_camera",
+            f"camera {name!r} is not in {path} (cameras: {', '.join(cams) or 'none'})",
+        )
+    return cams[name]
+
+
+def _with_fov(table: dict, fields: dict) -> dict:
+    out = {**table, **fields}
+    if "hfov_deg" in table:
+        out["hfov_deg"] = math.degrees(2 * math.atan(fields["width"] / 2 / fields["fx"]))
+    if "vfov_deg" in table:
+        out["vfov_deg"] = math.degrees(2 * math.atan(fields["height"] / 2 / fields["fy"]))
+    return out
+
+
+def write_rig_toml(path: Path, rig: dict) -> Path | None:
+    """Write ``rig`` to ``path`` atomically with ``tomli_w``; the old file is copied to
+    ``<path>.bak`` first. Returns the backup path (None when there was no old file).
+
+    The result is validated as a :class:`~phenofuse.config.RigConfig` before writing.
+    """
+    import tomli_w
+
+    from phenofuse.config import RigConfig
+
+    RigConfig.model_validate(rig)
+    path = Path(path)
+    backup = None
+    if path.exists():
+        backup = path.with_name(path.name + ".bak")
+        shutil.copy2(path, backup)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            tomli_w.dump(rig, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return backup
+
+
+# ------------------------------------------------------------------------------ runs
+@dataclass
+class CalibrationRun:
+    """What a calibration command did.
+
+    Attributes
+    ----------
+    rig : dict
+        The updated ``rig.toml`` content.
+    cameras : dict
+        Camera name -> the keys written into ``[cameras.NAME]``.
+    errors : dict
+        Camera name -> {"mean_px": ..., "per_image_px": {image: px}}.
+    rejected : list of str
+        Images (or pairs) where the target was not found.
+    result : IntrinsicsResult or StereoCalibrationResult
+        The calibration itself.
+    written : bool
+        rig.toml was rewritten.
+    backup : Path or None
+        Copy of the previous rig.toml.
+    """
+
+    rig: dict
+    cameras: dict[str, dict]
+    errors: dict[str, dict]
+    rejected: list[str]
+    result: IntrinsicsResult | StereoCalibrationResult
+    written: bool = False
+    backup: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def intrinsics_files(
+    images: Sequence[str | Path],
+    camera: str,
+    rig_path: str | Path,
+    target: Literal["chessboard", "disks"] = "chessboard",
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+    polarity: Literal["auto", "dark", "bright"] = "auto",
+    write: bool = True,
+) -> CalibrationRun:
+    """Calibrate one camera from image files and update ``rig.toml``.
+
+    Parameters
+    ----------
+    images
+        Files, folders or globs (see :func:`resolve_images`).
+    camera
+        Sensor name in ``rig.toml``.
+    rig_path
+        The rig file.
+    target, rows, cols, square_mm
+        See :func:`make_target`.
+    polarity
+        Disk target: ``dark`` disks (visible / NIR), ``bright`` (thermal); ``auto`` =
+        bright for a thermal camera.
+    write
+        Rewrite ``rig.toml`` (else dry run).
+
+    Raises
+    ------
+    CalibrationError
+        ``no_images``, ``missing_rig``, ``unknown_camera``, ``unreadable``,
+        ``blank_image``, ``size_mismatch``, ``too_few_images``.
+    """
+    rig_path = Path(rig_path)
+    rig = _load_toml(rig_path)
+    table = _camera_table(rig, camera, rig_path)
+    files = resolve_images(images, camera)
+    arrays = [_read(f) for f in files]
+    names = [f.name for f in files]
+    tgt = make_target(target, rows, cols, square_mm)
+    pol = polarity
+    if pol == "auto":
+        pol = "bright" if table.get("kind") == "thermal" else "dark"
+    res = calibrate_intrinsics(arrays, names, tgt, polarity=pol)
+    w, h = int(table.get("width", res.image_size[0])), int(table.get("height", res.image_size[1]))
+    if (w, h) != tuple(res.image_size):
+        raise CalibrationError(
+            "size_mismatch",
+            f"images are {res.image_size[0]}x{res.image_size[1]} px, {camera} in "
+            f"{rig_path.name} is {w}x{h} px",
+        )
+    fields = res.camera_fields()
+    new = {**rig, "cameras": {**rig["cameras"], camera: _with_fov(table, fields)}}
+    run = CalibrationRun(
+        rig=new,
+        cameras={camera: fields},
+        errors={camera: {"mean_px": res.mean_error_px, "per_image_px": res.per_image_error_px}},
+        rejected=list(res.rejected),
+        result=res,
+    )
+    if write:
+        run.backup = write_rig_toml(rig_path, new)
+        run.written = True
+    return run
+
+
+def stereo_files(
+    left: Sequence[str | Path],
+    right: Sequence[str | Path],
+    rig_path: str | Path,
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+    left_camera: str | None = None,
+    right_camera: str | None = None,
+    write: bool = True,
+) -> CalibrationRun:
+    """Calibrate the stereo pair from chessboard image files and update ``rig.toml``.
+
+    Parameters
+    ----------
+    left, right
+        Files, folders or globs of the left and right images (may be the same folder).
+    rig_path
+        The rig file; the pair is its ``[stereo]`` table unless the cameras are named.
+    rows, cols, square_mm
+        The chessboard (squares; default 10 x 7, 26 mm).
+    left_camera, right_camera
+        Sensor names (default: ``stereo.left`` / ``stereo.right`` of the rig, else
+        ``rgb_left`` / ``rgb_right``).
+    write
+        Rewrite ``rig.toml`` (else dry run).
+
+    Raises
+    ------
+    CalibrationError
+        As :func:`intrinsics_files`, plus ``missing_image`` (a view with one image only).
+    """
+    rig_path = Path(rig_path)
+    rig = _load_toml(rig_path)
+    st = rig.get("stereo", {}) or {}
+    ln = left_camera or st.get("left", "rgb_left")
+    rn = right_camera or st.get("right", "rgb_right")
+    lt, rt = _camera_table(rig, ln, rig_path), _camera_table(rig, rn, rig_path)
+    pairs = pair_images(resolve_images(left, ln), resolve_images(right, rn), ln, rn)
+    L = [_read(p[1]) for p in pairs]
+    R = [_read(p[2]) for p in pairs]
+    for (key, lp, rp), a, b in zip(pairs, L, R, strict=True):
+        if a.shape[:2] != b.shape[:2]:
+            raise CalibrationError(
+                "size_mismatch",
+                f"view {key}: {lp.name} is {a.shape[1]}x{a.shape[0]} px, {rp.name} "
+                f"{b.shape[1]}x{b.shape[0]} px",
+            )
+    board = make_target("chessboard", rows, cols, square_mm)
+    assert isinstance(board, ChessboardTarget)
+    names = [p[0] for p in pairs]
+    res = calibrate_stereo(L, R, names, board)
+    fields = res.rig_fields(
+        left_position_mm=lt.get("position_mm", [0.0, 0.0, 0.0]),
+        left_rotation_deg=lt.get("rotation_deg", [0.0, 0.0, 0.0]),
+    )
+    new_l = _with_fov(lt, fields["left"])
+    new_r = _with_fov(rt, fields["right"])
+    new = {**rig, "cameras": {**rig["cameras"], ln: new_l, rn: new_r}}
+    new.setdefault("stereo", {"left": ln, "right": rn})
+    run = CalibrationRun(
+        rig=new,
+        cameras={ln: fields["left"], rn: fields["right"]},
+        errors={
+            ln: {
+                "mean_px": res.mean_error_px["left"],
+                "per_image_px": {k: v["left"] for k, v in res.per_image_error_px.items()},
+            },
+            rn: {
+                "mean_px": res.mean_error_px["right"],
+                "per_image_px": {k: v["right"] for k, v in res.per_image_error_px.items()},
+            },
+        },
+        rejected=list(res.rejected),
+        result=res,
+        notes=[f"baseline {1000 * res.baseline_m:.2f} mm, joint RMS {res.rms_px:.3f} px"],
+    )
+    if write:
+        run.backup = write_rig_toml(rig_path, new)
+        run.written = True
+    return run
+
+
+# ------------------------------------------------------------------------------ typer
+def _report(run: CalibrationRun, rig_path: Path) -> None:
+    for name, e in run.errors.items():
+        typer.echo(f"{name}: mean reprojection error {e['mean_px']:.3f} px")
+        for img, v in e["per_image_px"].items():
+            typer.echo(f"  {img}: {v:.3f} px")
+    for note in run.notes:
+        typer.echo(note)
+    if run.rejected:
+        typer.echo(f"rejected (target not found): {', '.join(run.rejected)}")
+    else:
+        typer.echo("rejected: none")
+    for name, f in run.cameras.items():
+        typer.echo(
+            f"{name}: fx {f['fx']:.2f} fy {f['fy']:.2f} cx {f['cx']:.2f} cy {f['cy']:.2f} px, "
+            f"distortion {', '.join(f'{v:.5f}' for v in f['distortion'])}"
+        )
+        if "position_mm" in f:
+            typer.echo(
+                f"{name}: position {', '.join(f'{v:.2f}' for v in f['position_mm'])} mm, "
+                f"rotation {', '.join(f'{v:.3f}' for v in f['rotation_deg'])} deg"
+            )
+    if run.written:
+        typer.echo(f"wrote {rig_path} (previous file: {run.backup})")
+    else:
+        typer.echo(f"dry run: {rig_path} not changed")
+
+
+def _fail(exc: CalibrationError) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def intrinsics(
+    images: Annotated[
+        list[Path], typer.Argument(help="Image files, folders or glob patterns", show_default=False)
+    ],
+    camera: Annotated[str, typer.Option("--camera", help="Sensor name in rig.toml")],
+    rig: Annotated[Path, typer.Option("--rig", help="rig.toml to update")],
+    target: Annotated[str, typer.Option(help="chessboard or disks")] = "chessboard",
+    rows: Annotated[
+        int | None, typer.Option(help="Squares per column (chessboard, 7) / disk rows (3)")
+    ] = None,
+    cols: Annotated[
+        int | None, typer.Option(help="Squares per row (chessboard, 10) / disk columns (4)")
+    ] = None,
+    square_mm: Annotated[
+        float | None, typer.Option(help="Square side (26) / disk diameter and gap (40), mm")
+    ] = None,
+    polarity: Annotated[
+        str, typer.Option(help="Disks: dark, bright or auto (bright for thermal)")
+    ] = "auto",
+    write: Annotated[bool, typer.Option("--write/--dry-run", help="Rewrite rig.toml")] = True,
+) -> None:
+    """Calibrate one camera's intrinsics and distortion from target images."""
+    try:
+        run = intrinsics_files(
+            images,
+            camera,
+            rig,
+            target,
+            rows,
+            cols,
+            square_mm,
+            polarity,
+            write,  # type: ignore[arg-type]
+        )
+    except CalibrationError as exc:
+        _fail(exc)
+        return
+    _report(run, rig)
+
+
+def stereo(
+    left: Annotated[str, typer.Option("--left", help="Folder or glob of the left images")],
+    right: Annotated[str, typer.Option("--right", help="Folder or glob of the right images")],
+    rig: Annotated[Path, typer.Option("--rig", help="rig.toml to update")],
+    rows: Annotated[int | None, typer.Option(help="Chessboard squares per column (7)")] = None,
+    cols: Annotated[int | None, typer.Option(help="Chessboard squares per row (10)")] = None,
+    square_mm: Annotated[float | None, typer.Option(help="Square side, mm (26)")] = None,
+    left_camera: Annotated[
+        str | None, typer.Option(help="Left sensor name [default: stereo.left]")
+    ] = None,
+    right_camera: Annotated[
+        str | None, typer.Option(help="Right sensor name [default: stereo.right]")
+    ] = None,
+    write: Annotated[bool, typer.Option("--write/--dry-run", help="Rewrite rig.toml")] = True,
+) -> None:
+    """Calibrate the stereo pair (both intrinsics and the left -> right pose)."""
+    try:
+        run = stereo_files(
+            [left], [right], rig, rows, cols, square_mm, left_camera, right_camera, write
+        )
+    except CalibrationError as exc:
+        _fail(exc)
+        return
+    _report(run, rig)
+
+
+#: ``phenofuse calibrate`` commands of this module (the CLI mounts them).
+app = typer.Typer(help="Camera and stereo calibration.", no_args_is_help=True)
+app.command("intrinsics")(intrinsics)
+app.command("stereo")(stereo)

@@ -1,0 +1,151 @@
+"""``calibrate intrinsics`` / ``calibrate stereo`` on the simulator's chessboard set.
+
+The set is the simulator's ``--preset calibration`` (quarter resolution: RGB 640 x 512,
+26-mm 10 x 7 board at 0.9-1.3 m, ±20° tilts), reduced to 8 views, one disk distance and
+3 response exposures to keep the render at ~35 s. Truth: ``truth/calibration.json``
+(the rig the images were rendered with).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tomllib
+
+import numpy as np
+import pytest
+import tifffile
+from typer.testing import CliRunner
+
+from phenofuse.calibrate.cli_stereo import (
+    CalibrationError,
+    app,
+    intrinsics_files,
+    pair_images,
+    resolve_images,
+    stereo_files,
+)
+from phenofuse.config import RigConfig
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def calib_set(tmp_path_factory):
+    from phenofuse.simulate import simulate_campaign
+
+    root = tmp_path_factory.mktemp("calib")
+    simulate_campaign(
+        root,
+        preset="calibration",
+        seed=0,
+        calibration__chessboard_views=8,
+        calibration__disk_distances_m=[1.2],
+        calibration__response_exposures=3,
+    )
+    truth = json.loads((root / "truth" / "calibration.json").read_text())["rig"]
+    return root, truth
+
+
+def _rig_copy(root, tmp_path):
+    rig = tmp_path / "rig.toml"
+    shutil.copy(root / "rig.toml", rig)
+    return rig
+
+
+def test_stereo_command_recovers_focal_and_baseline(calib_set, tmp_path):
+    root, truth = calib_set
+    rig = _rig_copy(root, tmp_path)
+    before = tomllib.loads(rig.read_text())
+    boards = str(root / "calibration" / "chessboard")
+    res = runner.invoke(app, ["stereo", "--left", boards, "--right", boards, "--rig", str(rig)])
+    print(res.output)
+    assert res.exit_code == 0, res.output
+    assert "rgb_left: mean reprojection error" in res.output
+    assert "rgb_view_03:" in res.output and "rejected: none" in res.output
+    after = tomllib.loads(rig.read_text())
+    assert (tmp_path / "rig.toml.bak").read_text() == (root / "rig.toml").read_text()
+    # the rest of the file is kept
+    assert (
+        after["master"] == before["master"]
+        and after["cameras"]["ms800"] == before["cameras"]["ms800"]
+    )
+    RigConfig.model_validate(after)
+    for name in ("rgb_left", "rgb_right"):
+        cam, true = after["cameras"][name], truth["cameras"][name]
+        # SPEC: focal within 0.5 % (measured 0.14 % / 0.24 %)
+        assert cam["fx"] == pytest.approx(true["fx"], rel=0.005)
+        assert cam["fy"] == pytest.approx(true["fy"], rel=0.005)
+    base = np.subtract(after["cameras"]["rgb_right"]["position_mm"], [-25.0, 70.0, 0.0])
+    # SPEC: baseline within 1 mm (measured 50.05 mm for 50 mm)
+    assert np.linalg.norm(base) == pytest.approx(50.0, abs=1.0)
+    assert (
+        after["cameras"]["rgb_left"]["position_mm"] == truth["cameras"]["rgb_left"]["position_mm"]
+    )
+
+
+def test_intrinsics_command_dry_run_and_write(calib_set, tmp_path):
+    root, truth = calib_set
+    rig = _rig_copy(root, tmp_path)
+    boards = root / "calibration" / "chessboard"
+    args = ["intrinsics", str(boards), "--camera", "rgb_right", "--rig", str(rig)]
+    res = runner.invoke(app, [*args, "--dry-run"])
+    assert res.exit_code == 0, res.output
+    assert "dry run" in res.output and not (tmp_path / "rig.toml.bak").exists()
+    assert "rgb_view_00_rgb_right.tif:" in res.output  # per-image errors
+    res = runner.invoke(app, [*args, "--square-mm", "26"])
+    print(res.output)
+    assert res.exit_code == 0, res.output
+    cam = tomllib.loads(rig.read_text())["cameras"]["rgb_right"]
+    # One camera alone from 8 views of a board filling the image centre only: the focal is
+    # weakly constrained (it moves by 1 % when one view is dropped) and the measured error
+    # is 0.4-1.2 % (left camera worst). The 0.5 % of the SPEC is met by the stereo
+    # calibration (both cameras and their pose together); held at 1.5 % here.
+    assert cam["fx"] == pytest.approx(truth["cameras"]["rgb_right"]["fx"], rel=0.015)
+    assert cam["hfov_deg"] == pytest.approx(
+        np.degrees(2 * np.arctan(cam["width"] / 2 / cam["fx"])), rel=1e-9
+    )
+    run = intrinsics_files([boards], "rgb_right", rig, write=False)
+    assert run.errors["rgb_right"]["mean_px"] < 0.3  # thesis: 0.11-0.4 px
+    assert not run.rejected
+
+
+def test_bad_inputs_give_typed_errors(calib_set, tmp_path):
+    root, _ = calib_set
+    rig = _rig_copy(root, tmp_path)
+    boards = root / "calibration" / "chessboard"
+    left = resolve_images([boards], "rgb_left")
+    right = resolve_images([boards], "rgb_right")
+    assert len(left) == len(right) == 8 and all(p.stem.endswith("_rgb_left") for p in left)
+    # one image missing
+    with pytest.raises(CalibrationError) as exc:
+        pair_images(left, right[1:], "rgb_left", "rgb_right")
+    assert exc.value.reason == "missing_image" and "rgb_view_00_rgb_left.tif" in str(exc.value)
+    # size mismatch
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for p in left[:4]:
+        shutil.copy(p, bad / p.name)
+    for p in right[:4]:
+        img = tifffile.imread(p)
+        tifffile.imwrite(bad / p.name, img[:-8])
+    with pytest.raises(CalibrationError) as exc:
+        stereo_files([bad], [bad], rig, write=False)
+    assert exc.value.reason == "size_mismatch"
+    # an all-black pair (lens caps)
+    black = tmp_path / "black"
+    black.mkdir()
+    for p in (left[0], right[0]):
+        tifffile.imwrite(black / p.name, np.zeros_like(tifffile.imread(p)))
+    res = runner.invoke(
+        app, ["stereo", "--left", str(black), "--right", str(black), "--rig", str(rig)]
+    )
+    assert res.exit_code == 2 and "blank_image" in res.output
+    # unknown camera, no image
+    with pytest.raises(CalibrationError) as exc:
+        intrinsics_files([boards], "rgb_middle", rig, write=False)
+    assert exc.value.reason == "unknown_camera"
+    with pytest.raises(CalibrationError) as exc:
+        resolve_images([tmp_path / "nothing_*.tif"])
+    assert exc.value.reason == "no_images"
+    assert (root / "rig.toml").read_text() == rig.read_text()  # nothing was written

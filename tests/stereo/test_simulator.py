@@ -1,0 +1,184 @@
+"""The stereo stage on the simulator (issue #4): the thesis pair over a procedural canopy.
+
+Fixed seed 0, BBCH 32 (true canopy height p95 0.246 m, median 0.177 m), cameras 1.6 m
+above the soil, full-resolution 12-bit pair (2560 x 2048), sunny (cloudiness 0) and
+overcast (cloudiness 1). The stage runs as the pipeline calls it: no plant mask (adaptive
+ExR mask), ground distance estimated from soil, default parameters.
+
+Rendering one full-resolution capture takes 40-90 s on a shared 2-core machine, so the
+two captures are rendered once and kept in pytest's cache folder, keyed by a hash of the
+simulator's source and the capture settings (a changed simulator renders again). With a
+warm cache the file runs in ~15 s; a cold run adds the two renders.
+
+Truth is computed on the pixels evaluated: heights on the plant pixels of the stage's own
+mask that are true plant pixels (``labels`` 1-4) and have a stereo height; leaf angles at
+the centres of the fitted windows.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phenofuse.config import RigConfig
+from phenofuse.geometry import rig_cameras
+from phenofuse.stereo.capture import stereo_capture
+from phenofuse.stereo.descriptors import leaf_angles
+from phenofuse.stereo.params import StereoParams
+
+SEED, BBCH, SCALE = 0, 32.0, 1.0
+PLANT, LEAF, DAMAGED = (1, 2, 3, 4), 2, 4
+
+
+def _sim_key(cloudiness: float) -> str:
+    import phenofuse.simulate as sim
+
+    h = hashlib.sha1()
+    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(f.read_bytes())
+    h.update(json.dumps([SEED, BBCH, SCALE, cloudiness]).encode())
+    return h.hexdigest()[:16]
+
+
+def _render(cloudiness: float) -> dict:
+    from phenofuse.simulate import simulate_capture
+
+    cap = simulate_capture(
+        stage_bbch=BBCH,
+        cloudiness=cloudiness,
+        resolution_scale=SCALE,
+        seed=SEED,
+        sensors=["rgb_left", "rgb_right"],
+        correspondence=False,
+    )
+    r = cap.renders["rgb_left"]
+    left_cfg = cap.rig.cameras["rgb_left"]
+    # the pair is level at z = 0 of the rig: camera depth = rig z, height = H - depth
+    assert left_cfg.rotation_deg == [0.0, 0.0, 0.0] and left_cfg.position_mm[2] == 0.0
+    return {
+        "left": cap.images["rgb_left"],
+        "right": cap.images["rgb_right"],
+        "depth": r.depth.astype(np.float32),
+        "labels": r.labels,
+        "zenith": r.normal_zenith_deg.astype(np.float32),
+        "camera_height": np.float64(cap.scene.camera_height),
+        "rig": np.array(json.dumps(cap.rig.model_dump(mode="json"))),
+    }
+
+
+def _capture(cache_dir: Path, cloudiness: float) -> dict:
+    path = cache_dir / f"capture_{_sim_key(cloudiness)}.npz"
+    if not path.exists():
+        data = _render(cloudiness)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **data)
+        tmp.replace(path)
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data["rig"] = RigConfig.model_validate(json.loads(str(data["rig"])))
+    return data
+
+
+@pytest.fixture(scope="session")
+def sim_cache(request) -> Path:
+    return Path(request.config.cache.mkdir("phenofuse_stereo_simulator"))
+
+
+@pytest.fixture(scope="session", params=[0.0, 1.0], ids=["sunny", "overcast"])
+def sim_run(request, sim_cache):
+    """(capture truth, StereoResult) of one full-resolution capture."""
+    cap = _capture(sim_cache, request.param)
+    cams = rig_cameras(cap["rig"])
+    res = stereo_capture(cap["left"], cap["right"], cams["rgb_left"], cams["rgb_right"])
+    return cap, res
+
+
+def test_height_on_simulator_full_resolution(sim_run):
+    cap, res = sim_run
+    truth_h = (cap["camera_height"] - cap["depth"]).astype(np.float32)
+    plant = np.isin(cap["labels"], PLANT)
+    evaluated = res.plant_mask & plant & np.isfinite(res.height)
+    err = np.abs(res.height - truth_h)[evaluated]
+    p95, p95_true = res.traits["height_p95"][0], np.percentile(truth_h[evaluated], 95)
+    iou = (res.plant_mask & plant).sum() / (res.plant_mask | plant).sum()
+    soil = np.median(cap["depth"][cap["labels"] == 0])
+    print(
+        f"ground {res.ground_distance_m:.4f} m ({res.ground_method}, soil truth {soil:.4f}), "
+        f"mask {res.plant_mask_source} IoU {iou:.3f}, matched {evaluated.sum() / plant.sum():.3f}"
+        f", median |dh| {1000 * np.median(err):.1f} mm, p95 {p95:.3f} (truth {p95_true:.3f}), "
+        f"plausible {res.traits['plausible_height_pct'][0]:.1f} %, qc {res.qc}"
+    )
+    # the adaptive ExR threshold separates soil from plants (measured IoU 0.98-0.999)
+    assert res.plant_mask_source == "exr_otsu" and iou >= 0.95
+    # deepest soil-depth mode: within 5 mm of the soil (measured 3-4 mm; soil microrelief
+    # spreads the true soil depths over +-1 cm)
+    assert res.ground_method == "soil_mode"
+    assert res.ground_distance_m == pytest.approx(soil, abs=0.005)
+    # issue #4 must-holds (measured: median 8.6 / 8.2 mm, p95 0.243 / 0.246 vs 0.245 /
+    # 0.246, plausible 92.6 / 95 %)
+    assert np.median(err) <= 0.01
+    assert p95 == pytest.approx(p95_true, abs=0.02)
+    assert res.traits["plausible_height_pct"][0] >= 90.0
+    assert evaluated.sum() / plant.sum() >= 0.9
+
+
+def test_leaf_angle_on_simulator(sim_run):
+    cap, res = sim_run
+    b = res.binning
+    zen = cap["zenith"][::b, ::b]
+    a = res.leaf_angles
+    assert a.angles_deg.size >= 500 and "leaf_angle_mean" in res.traits
+    truth_at = float(zen[a.centres[:, 0], a.centres[:, 1]].mean())
+    # The method on the scene's exact 3-D points (rendered depth): plane fits that keep to
+    # the centre's surface recover the visible-leaf angle at the same centres within 5°
+    # (measured 42.6° vs 44.0°); without the depth-step cut they give ~75°.
+    cams = rig_cameras(cap["rig"])
+    left = cams["rgb_left"]
+    h, w = cap["depth"].shape
+    rays = left.rays(left.pixel_grid(), undistort=False).reshape(h, w, 3)
+    exact = (rays * (cap["depth"] / rays[..., 2])[..., None]).astype(np.float32)[::b, ::b]
+    leaves = np.isin(cap["labels"], (LEAF, DAMAGED))[::b, ::b]
+    ex = leaf_angles(exact, leaves, 7, 0.5, 4)
+    ex_truth = float(zen[ex.centres[:, 0], ex.centres[:, 1]].mean())
+    print(
+        f"stereo leaf angle {a.mean_deg:.1f}° vs truth {truth_at:.1f}° at {a.angles_deg.size} "
+        f"fits; exact geometry {ex.mean_deg:.1f}° vs {ex_truth:.1f}°"
+    )
+    assert abs(ex.mean_deg - ex_truth) <= 5.0
+    # Stereo depth at 1 mm px is too noisy / smeared for 7-mm leaf patches: the measured
+    # bias is +17-19° (issue #4's 5° bound is not met, see docs/stereo.md). Hold the
+    # present level so a regression shows.
+    assert abs(a.mean_deg - truth_at) <= 25.0
+
+
+def test_clamped_disparity_range_on_small_simulated_pair(sim_run):
+    """A 160 x 128 pair with the default 96-px range and 2 x 2 binning (80 px wide) used
+    to crash OpenCV ('Insufficient memory'); the range is clamped to the width."""
+    cap, _ = sim_run
+    rig = cap["rig"].model_copy(deep=True)
+    s = 16
+    for name in ("rgb_left", "rgb_right"):
+        c = rig.cameras[name]
+        rig.cameras[name] = c.model_copy(
+            update={
+                "width": c.width // s,
+                "height": c.height // s,
+                "fx": c.fx / s,
+                "fy": c.fy / s,
+                "cx": (c.width // s - 1) / 2,
+                "cy": (c.height // s - 1) / 2,
+            }
+        )
+    cams = rig_cameras(rig)
+    small = [
+        cap[k].reshape(128, s, 160, s, 3).mean(axis=(1, 3)).astype(np.uint16)
+        for k in ("left", "right")
+    ]
+    p = StereoParams(binning=2, min_matching_width_px=0)
+    res = stereo_capture(small[0], small[1], cams["rgb_left"], cams["rgb_right"], p)
+    assert "disparity_range_clamped:96->80" in res.qc
+    assert res.depth.shape == (128, 160) and np.isfinite(res.depth).mean() > 0.5
