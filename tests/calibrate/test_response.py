@@ -172,3 +172,20 @@ def test_response_figure():
     visible = [ax for ax in fig.axes if ax.get_visible()]
     assert len(visible) == 2
     assert "R²" in visible[0].get_title()
+
+
+def test_target_order_check():
+    """A mis-located panel that swaps or mixes targets is caught by the DN order."""
+    from phenofuse.calibrate.response import TargetSample, targets_in_order
+
+    rho = {"black": 0.05, "dark_grey": 0.2, "light_grey": 0.45, "white": 0.85}
+
+    def sample(dn, saturated=0.0):
+        return TargetSample(dn, dn, 100, saturated, dn)
+
+    good = {"black": sample(30), "dark_grey": sample(110), "light_grey": sample(260)}
+    good["white"] = sample(1023, saturated=1.0)  # saturated: left out of the check
+    assert targets_in_order(good, rho)
+    swapped = {**good, "dark_grey": sample(300)}
+    assert not targets_in_order(swapped, rho)
+    assert sample(12.0).value("median") == 12.0

@@ -166,3 +166,26 @@ def test_all_combination_drops_shaded_damaged_leaves():
         )
         kept[combine] = masks.plant[shaded_damage].mean()
     assert kept["any"] > 0.9 > 0.5 > kept["all"]
+
+
+def test_valley_finds_a_small_soil_mode_next_to_a_large_leaf_mode():
+    """2 % soil at BRF 0.08 beside 98 % leaves at 0.45: the prominence rule is relative to
+    the lower neighbouring peak, so the tiny soil mode still counts; a dip inside the leaf
+    mode (two leaf populations 0.35 / 0.55) is deeper in absolute terms but comes later."""
+    from phenofuse.segment.organs import nir_valley
+
+    rng = np.random.default_rng(3)
+    values = np.concatenate(
+        [
+            rng.normal(0.08, 0.01, 2_000),
+            rng.normal(0.35, 0.04, 49_000),
+            rng.normal(0.55, 0.04, 49_000),
+        ]
+    )
+    t = nir_valley(values)
+    assert t.method == "valley" and 0.10 < t.value < 0.20
+    # unimodal (no soil in view): no valley, the thesis' first minimum / Otsu takes over
+    t1 = nir_valley(rng.normal(0.45, 0.05, 50_000))
+    assert t1.method in ("first_minimum", "otsu_fallback")
+    with pytest.raises(ValueError, match="no finite"):
+        nir_valley(np.full(10, np.nan))
