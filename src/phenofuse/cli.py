@@ -246,12 +246,14 @@ def ears_evaluate(
 def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
     from phenofuse.calibrate.cli_ddtm import ddtm
+    from phenofuse.calibrate.cli_response import response
     from phenofuse.report.cli import report
     from phenofuse.simulate.cli import simulate
 
     app.command("simulate")(simulate)
     app.command("report")(report)
     calibrate_app.command("ddtm")(ddtm)
+    calibrate_app.command("response")(response)
 
 
 _register_stage_commands()

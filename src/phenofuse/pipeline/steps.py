@@ -329,6 +329,17 @@ def register_step(ctx: StepContext) -> StepOutput:
         )
     kinds = {n: c.kind for n, c in rig.cameras.items()}
     full_scale = {n: c.max_dn for n, c in rig.cameras.items() if c.max_dn is not None}
+    distance = None
+    if depth is None:
+        distance = ctx.upstream_meta.get("stereo", {}).get("canopy_distance_m")
+        if distance is None or not np.isfinite(distance):
+            distance = p.default_distance_m
+            out.qc.append(
+                (
+                    "distance_default",
+                    f"no stereo canopy distance: DDTM at the configured {distance:g} m",
+                )
+            )
     res = register_capture(
         master_img,
         slaves,
@@ -336,6 +347,7 @@ def register_step(ctx: StepContext) -> StepOutput:
         p,
         depth=depth,
         master_name=master,
+        distance_m=distance,
         ddtm=_ddtm_models(rig),
         kinds=kinds,
         full_scale=full_scale,
@@ -629,7 +641,7 @@ def organs_step(ctx: StepContext) -> StepOutput:
         out.qc.extend((q, q) for q in masks.qc)
         labels, sunlit, damage = masks.labels, masks.sunlit, masks.damage
         method = (
-            f"brf800_first_histogram_minimum(threshold={masks.nir_threshold.value:.3f},"
+            f"brf800_{masks.nir_threshold.method}(threshold={masks.nir_threshold.value:.3f},"
             f"strong_sun_rule={masks.strong_sun_rule})"
         )
         out.rasters.update(sunlit=sunlit.astype(np.uint8), damage=damage.astype(np.uint8))
@@ -639,9 +651,8 @@ def organs_step(ctx: StepContext) -> StepOutput:
                 "damage_ratio",
                 float(damage.mean()),
                 "fraction",
-                f"ndvi_lt({p.damage_ndvi_threshold:g})"
-                if hasattr(p, "damage_ndvi_threshold")
-                else "ndvi_threshold",
+                f"ndvi_lt(sunny={p.damage_ndvi:g},shady="
+                f"{p.damage_ndvi if p.damage_ndvi_shady is None else p.damage_ndvi_shady:g})",
             )
         )
     elif ctx.has_product("plant"):

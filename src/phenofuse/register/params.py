@@ -298,6 +298,13 @@ class RegistrationParams(Section):
         default_factory=lambda: ["ms900"],
         description="Slaves whose NIR plant mask is compared with the master's (SPEC §4)",
     )
+    default_distance_m: float = field(
+        1.45,
+        description="Camera-canopy distance for the DDTM when the capture has no stereo depth "
+        "(the platform's nominal distance; thesis pod ~1.6 m above the ground)",
+        unit="m",
+        gt=0,
+    )
     features: FeatureParams = field(default_factory=FeatureParams, description="Feature methods")
     dft: DftParams = field(default_factory=DftParams, description="Phase correlation")
     ecc: EccParams = field(default_factory=EccParams, description="ECC refinement")
