@@ -247,6 +247,7 @@ def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
     from phenofuse.calibrate.cli_ddtm import ddtm
     from phenofuse.calibrate.cli_response import response
+    from phenofuse.calibrate.cli_stereo import intrinsics, stereo
     from phenofuse.report.cli import report
     from phenofuse.simulate.cli import simulate
 
@@ -254,6 +255,8 @@ def _register_stage_commands() -> None:
     app.command("report")(report)
     calibrate_app.command("ddtm")(ddtm)
     calibrate_app.command("response")(response)
+    calibrate_app.command("intrinsics")(intrinsics)
+    calibrate_app.command("stereo")(stereo)
 
 
 _register_stage_commands()
