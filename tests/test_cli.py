@@ -57,3 +57,15 @@ def test_console_script_entry_point():
         check=False,
     )
     assert res.returncode == 0 and "validate" in res.stdout
+
+
+def test_stage_commands_are_mounted():
+    runner = CliRunner()
+    res = runner.invoke(app, ["calibrate", "--help"])
+    assert res.exit_code == 0
+    for command in ("intrinsics", "stereo", "ddtm", "response"):
+        assert command in res.output
+    for group, command in (("ears", "detect"), ("ears", "evaluate")):
+        assert command in runner.invoke(app, [group, "--help"]).output
+    for command in ("simulate", "report", "run", "validate", "steps"):
+        assert command in runner.invoke(app, ["--help"]).output
