@@ -24,8 +24,16 @@ PLANT_LABELS = [syn.BOX_LOW, syn.BOX_HIGH, syn.SLOPE_30, syn.SLOPE_45]
 def yun_result(thesis_scene):
     s = thesis_scene
     plant = np.isin(s["labels"], PLANT_LABELS)
-    # a 64-px initial range: the 0.5 m box top (~78 px) forces a widening
-    params = StereoParams(fill="yun", camera_ground_distance_m=s["ground"], num_disparities=64)
+    # a 64-px initial range: the 0.5 m box top (~78 px) forces a widening. Large textured
+    # planes: the thesis' 15-px block (the 5-px default follows thin leaves and leaves
+    # ~10° of noise tilt on the flat box tops)
+    params = StereoParams(
+        fill="yun",
+        camera_ground_distance_m=s["ground"],
+        num_disparities=64,
+        block_size=15,
+        rectify_alpha=0.0,  # square pixels: alpha 0 crops nothing and keeps the resolution
+    )
     return stereo_capture(s["left"], s["right"], s["left_cam"], s["right_cam"], params, plant)
 
 
@@ -56,15 +64,15 @@ def test_height_accuracy_with_yun_filling(yun_result, thesis_scene):
     # Disparities at 1.0 m (~78 px binned) exceed the default 64-px range: widened.
     assert r.disparity.num_disparities > 64
     assert any(q.startswith("disparity_range_widened") for q in r.qc)
-    assert r.disparity.block_size == StereoParams().sgbm_block_size(12)  # 12-bit input
+    assert r.disparity.block_size == 15
 
 
 def test_slope_of_slanted_planes(yun_result, thesis_scene):
-    rect = rectify_pair(thesis_scene["left_cam"], thesis_scene["right_cam"])
+    rect = rectify_pair(thesis_scene["left_cam"], thesis_scene["right_cam"], 0.0)
     pts = left_points(yun_result.disparity.disparity, rect, 2)
     labels = thesis_scene["labels"]
     for label, slope in syn.DEMO_SLOPES.items():
-        a = leaf_angles(pts, labels == label, 31, 0.6, 4, max_residual_m=0.002, max_step_m=None)
+        a = leaf_angles(pts, labels == label, 31, 0.6, 4, max_residual_m=0.002)
         print(f"label {label}: true {slope}°, fitted mean {a.mean_deg:.2f}°")
         assert abs(a.mean_deg - slope) <= 5.0  # SPEC bound (measured within 2.5°)
         assert a.fractions.sum() == pytest.approx(1.0)
@@ -91,7 +99,9 @@ def test_ground_estimated_from_soil_with_exr_mask_and_wls(thesis_scene):
 def test_no_filling_leaves_gaps_that_filling_closes(yun_result, thesis_scene):
     s = thesis_scene
     plant = np.isin(s["labels"], PLANT_LABELS)
-    params = StereoParams(fill="none", camera_ground_distance_m=s["ground"])
+    params = StereoParams(
+        fill="none", camera_ground_distance_m=s["ground"], block_size=15, rectify_alpha=0.0
+    )
     raw = stereo_capture(s["left"], s["right"], s["left_cam"], s["right_cam"], params, plant)
     assert np.isnan(raw.disparity.disparity).sum() > np.isnan(yun_result.disparity.disparity).sum()
     np.testing.assert_array_equal(

@@ -84,8 +84,11 @@ def _capture(cache_dir: Path, cloudiness: float) -> dict:
 
 
 @pytest.fixture(scope="session")
-def sim_cache(request) -> Path:
-    return Path(request.config.cache.mkdir("phenofuse_stereo_simulator"))
+def sim_cache(request, tmp_path_factory) -> Path:
+    cache = getattr(request.config, "cache", None)  # None with -p no:cacheprovider
+    if cache is None:
+        return tmp_path_factory.mktemp("phenofuse_stereo_simulator")
+    return Path(cache.mkdir("phenofuse_stereo_simulator"))
 
 
 @pytest.fixture(scope="session", params=[0.0, 1.0], ids=["sunny", "overcast"])

@@ -170,7 +170,7 @@ def _camera_key(cam: PinholeCamera) -> tuple:
 
 
 def rectify_pair(
-    left_cam: PinholeCamera, right_cam: PinholeCamera, alpha: float = 0.0
+    left_cam: PinholeCamera, right_cam: PinholeCamera, alpha: float = 1.0
 ) -> Rectification:
     """Rectifying transforms of a calibrated horizontal stereo pair (``cv2.stereoRectify``).
 
@@ -183,7 +183,8 @@ def rectify_pair(
         The two cameras (same image size); the right camera must lie to the right (+x) of the
         left one.
     alpha
-        Free scaling of ``cv2.stereoRectify`` (0 = valid pixels only, 1 = all pixels kept).
+        Free scaling of ``cv2.stereoRectify`` (1 = all pixels kept, the default as in
+        :class:`~phenofuse.stereo.params.StereoParams`; 0 = valid pixels only).
 
     Returns
     -------
