@@ -61,10 +61,12 @@ def band_irradiance(cam: CameraConfig, spectrum: np.ndarray) -> np.ndarray:
 
 
 def response(h: np.ndarray, coefficients: list[float]) -> np.ndarray:
-    """DN = Σ c_k H^k (k = 1..n) of the camera response."""
-    out = np.zeros_like(h, dtype=np.float64)
-    for k, c in enumerate(coefficients, start=1):
-        out += c * h**k
+    """DN = Σ c_k H^k (k = 1..n) of the camera response (float64, Horner's scheme)."""
+    h = np.asarray(h, dtype=np.float64)
+    out = np.multiply(h, coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        out += c
+        out *= h
     return out
 
 
@@ -104,16 +106,25 @@ def digitise(
     dn : (H, W) or (H, W, 3) uint16
     ideal : same shape, float64 noise-free and unquantised DN (before saturation)
     """
-    gain = vignetting_gain(cam.width, cam.height, params.vignetting)[..., None]
-    h = gain * refl * e_band[None, None, :] * exposure_s / np.pi
+    h = refl.astype(np.float64) * (np.asarray(e_band, float) * exposure_s / np.pi)
+    if params.vignetting > 0:
+        h *= vignetting_gain(cam.width, cam.height, params.vignetting)[..., None]
     ideal = response(h, cam.response_coefficients)
     full = cam.max_dn
-    dn = np.clip(ideal, 0, None)
+    dn = np.maximum(ideal, 0.0)
     if params.noise:
         e_per_dn = params.full_well_e / full
-        dn = rng.poisson(dn * e_per_dn) / e_per_dn
-        dn = dn + rng.normal(0, params.read_noise_dn, dn.shape)
-    dn = np.clip(np.round(dn), 0, full).astype(np.uint16)
+        dn *= e_per_dn
+        electrons = rng.poisson(dn)  # shot noise
+        np.multiply(electrons, 1.0 / e_per_dn, out=dn)
+        del electrons
+        noise = rng.standard_normal(dn.shape)  # read noise
+        noise *= params.read_noise_dn
+        dn += noise
+        del noise
+    np.round(dn, out=dn)
+    np.clip(dn, 0, full, out=dn)
+    dn = dn.astype(np.uint16)
     if refl.shape[-1] == 1:
         return dn[..., 0], ideal[..., 0]
     return dn, ideal
@@ -204,9 +215,11 @@ def render_rig(
         n: np.random.default_rng(s)
         for n, s in zip(names, rng.integers(0, 2**63, len(names)), strict=True)
     }
-    with ThreadPoolExecutor(_workers()) as pool:
+    workers = _workers()
+    # two pools: capture tasks (which may wait on tasks submitted before them) and the
+    # chunks of large Embree queries (which never wait), so no task can starve another
+    with ThreadPoolExecutor(workers) as pool, ThreadPoolExecutor(workers) as rays:
         rest_tracer = Tracer(scene.vertices, scene.faces)
-        geometry = {}  # trigger time -> future of (positions, tracer, normals)
 
         def build(t):
             pos = scene.positions_at(t)
@@ -218,10 +231,11 @@ def render_rig(
                 tracer = Tracer(pos, scene.faces, ids)
             return pos, tracer, scene.face_normals(pos).astype(np.float32)
 
-        for t in groups:  # displaced scenes build while the rest ones render
-            geometry[t] = pool.submit(build, t)
+        # trigger time -> future of (positions, tracer, normals); displaced scenes build
+        # while the sky volume and the first cameras render
+        geometry = {t: pool.submit(build, t) for t in groups}
         face_uv = face_uv_table(scene)
-        sky = sky_volume(rest_tracer, scene, light_params.sky_grid_m, light_params.sky_rays, pool)
+        sky = sky_volume(rest_tracer, scene, light_params.sky_grid_m, light_params.sky_rays, rays)
 
         def render(n):
             pos, tracer, normals = geometry[times[n]].result()
@@ -240,34 +254,36 @@ def render_rig(
                 sensor.distortion,
                 leaf_noise,
                 face_uv,
+                rays,
             )
 
         order = sorted(names, key=lambda n: -_pixels(rig.cameras[n]))
-        futures = {n: pool.submit(render, n) for n in order}
-        renders: dict[str, CameraRender] = {n: futures[n].result() for n in names}
-        positions_by_time = {t: g.result()[0] for t, g in geometry.items()}
+        rendered = {n: pool.submit(render, n) for n in order}
 
-        # exposures in rig order (the stereo pair shares the first RGB camera's exposure)
-        exposures, e_band = {}, {}
-        stereo_exposure = None
-        for n in names:
+        # exposures: auto-exposure per camera, the stereo pair shares the first RGB one's
+        e_band = {
+            n: band_irradiance(rig.cameras[n], glob)
+            for n in names
+            if rig.cameras[n].kind != "thermal"
+        }
+        first_rgb = next((n for n in names if rig.cameras[n].kind == "rgb"), None)
+
+        def expose(n):
             cfg = rig.cameras[n]
             if cfg.kind == "thermal":
-                exposures[n] = None
-                continue
-            eb = band_irradiance(cfg, glob)
-            e_band[n] = eb
-            if cfg.kind == "rgb" and stereo_exposure is not None:
-                t_exp = stereo_exposure
-            else:
-                t_exp = auto_exposure(renders[n].reflectance, eb, cfg, sensor.target_dn_fraction)
-                if cfg.kind == "rgb":
-                    stereo_exposure = t_exp
-            exposures[n] = t_exp
+                return None
+            if cfg.kind == "rgb" and n != first_rgb:
+                return exposed[first_rgb].result()
+            refl = rendered[n].result().reflectance
+            return auto_exposure(refl, e_band[n], cfg, sensor.target_dn_fraction)
+
+        exposed = {}
+        for n in names:  # rig order: the first RGB camera is submitted before its partner
+            exposed[n] = pool.submit(expose, n)
 
         def develop(n):
             cfg = rig.cameras[n]
-            r = renders[n]
+            r = rendered[n].result()
             if cfg.kind == "thermal":
                 env = (
                     r.sky_view * thermal.sky_temperature_c
@@ -276,34 +292,39 @@ def render_rig(
                 app = apparent_temperature(r.temperature, r.emissivity, env, cfg.emissivity)
                 app = app + cam_rngs[n].normal(0, sensor.thermal_netd_k, app.shape)
                 return app.astype(np.float32), None
-            return digitise(r.reflectance, e_band[n], exposures[n], cfg, sensor, cam_rngs[n])
+            t_exp = exposed[n].result()
+            return digitise(r.reflectance, e_band[n], t_exp, cfg, sensor, cam_rngs[n])
 
         developed = {n: pool.submit(develop, n) for n in order}
 
         corr, vis = {}, {}
-        master = rig.reference if rig.reference in renders else None
+        master = rig.reference if rig.reference in names else None
         if correspondence and master is not None:
-            m = renders[master]
-            hit = (m.face >= 0).ravel()
-            f = np.where(hit, m.face.ravel(), 0)
-            fv = scene.faces[f]
-            bu, bv = m.bary[..., 0].ravel()[:, None], m.bary[..., 1].ravel()[:, None]
+            slaves = [n for n in names if n != master]
 
-            def surface_point(pos):
+            def surface_point(t):
+                m = rendered[master].result()
+                pos = geometry[t].result()[0]
+                f = np.maximum(m.face.ravel(), 0)
+                fv = scene.faces[f]
+                bu, bv = m.bary[..., 0].reshape(-1, 1), m.bary[..., 1].reshape(-1, 1)
                 return (1 - bu - bv) * pos[fv[:, 0]] + bu * pos[fv[:, 1]] + bv * pos[fv[:, 2]]
 
-            points = {t: pool.submit(surface_point, pos) for t, pos in positions_by_time.items()}
+            points = {t: pool.submit(surface_point, t) for t in {times[n] for n in slaves}}
 
             def match(n):
                 X = points[times[n]].result()
-                return _correspond(cams[n], renders[n].depth, X, hit, sensor.distortion)
+                hit = (rendered[master].result().face >= 0).ravel()
+                return _correspond(cams[n], rendered[n].result().depth, X, hit, sensor.distortion)
 
-            slaves = [n for n in names if n != master]
             matched = {n: pool.submit(match, n) for n in slaves}
+            shape = (rig.cameras[master].height, rig.cameras[master].width)
             for n in slaves:
                 xy, v = matched[n].result()
-                corr[n] = xy.reshape(m.face.shape + (2,))
-                vis[n] = v.reshape(m.face.shape)
+                corr[n] = xy.reshape(shape + (2,))
+                vis[n] = v.reshape(shape)
+        renders: dict[str, CameraRender] = {n: rendered[n].result() for n in names}
+        exposures = {n: exposed[n].result() for n in names}
         images, ideal = {}, {}
         for n in names:
             images[n], dn = developed[n].result()

@@ -421,6 +421,7 @@ def render_camera(
     distort: bool,
     leaf_temp_noise: np.ndarray,
     face_uv: np.ndarray | None = None,
+    pool: Executor | None = None,
 ) -> CameraRender:
     """Render one camera: exact first hits, shadow rays, shading and organ temperatures.
 
@@ -454,6 +455,8 @@ def render_camera(
         (NL,) per-leaf temperature offsets (K).
     face_uv
         :func:`face_uv_table` of the scene (computed when None).
+    pool
+        Executor the ray queries are split over (never the one running this call).
 
     Returns
     -------
@@ -464,7 +467,7 @@ def render_camera(
     f32 = np.float32
     dirs = camera_rays(cam, distort)
     C = cam.C.astype(f32)
-    face, t, bu, bv = tracer.intersect(C, dirs)
+    face, t, bu, bv = tracer.intersect(C, dirs, pool)
     hit = face >= 0
     all_hit = bool(hit.all())
     n = len(face)
@@ -483,10 +486,10 @@ def render_camera(
         origin = nrm * side[:, None]
         origin += pts
         if all_hit:
-            lit = ~tracer.occluded(origin, sun)
+            lit = ~tracer.occluded(origin, sun, pool)
         else:
             sel = np.flatnonzero(hit)
-            lit[sel] = ~tracer.occluded(origin[sel], sun)
+            lit[sel] = ~tracer.occluded(origin[sel], sun, pool)
     # sky visibility sampled one volume cell off the surface, on the viewed side
     probe = nrm * f32(sky.hstep + 0.005)
     probe += pts
@@ -534,14 +537,22 @@ def render_camera(
         tex[si] = scene.soil_texture(pts[si, 0], pts[si, 1])
     nch = len(weights)
     refl = np.empty((n, nch), f32)
+    # (6, C, M): 1-D takes from tiny contiguous per-channel tables
+    T = np.ascontiguousarray(np.stack([A, B, Cd, D, E, F]).transpose(0, 2, 1))
+    r = np.empty(n, f32)
+    tmp = np.empty(n, f32)
     for c in range(nch):
-        r = A[mat, c] * cpos
-        r += Cd[mat, c] * vp
-        r += E[mat, c] * occ
+        np.take(T[0, c], mat, out=r)
+        r *= cpos
+        for k, term in ((2, vp), (4, occ)):
+            np.take(T[k, c], mat, out=tmp)
+            tmp *= term
+            r += tmp
         r *= tex
-        r += B[mat, c] * cneg
-        r += D[mat, c] * vm
-        r += F[mat, c] * occ
+        for k, term in ((1, cneg), (3, vm), (5, occ)):
+            np.take(T[k, c], mat, out=tmp)
+            tmp *= term
+            r += tmp
         refl[:, c] = r
     if not all_hit:
         refl[~hit] = 0.0
