@@ -505,22 +505,25 @@ def render_camera(
     if not all_hit:
         is_leaf &= hit
         is_target &= hit
-    need_uv = np.flatnonzero(is_leaf | is_target)
-    uv = np.zeros((n, 2), f32) if need_uv.size else None
-    if need_uv.size:
-        if face_uv is None:
-            face_uv = face_uv_table(scene)
-        fu = face_uv[f[need_uv]]  # (k, 3, 2): uv of vertex 0, then edges to vertices 1, 2
-        uv[need_uv] = fu[:, 0] + bu[need_uv, None] * fu[:, 1] + bv[need_uv, None] * fu[:, 2]
+    if face_uv is None:
+        face_uv = face_uv_table(scene)
+
+    def uv_at(idx):  # leaf / target coordinates (k, 2) of the hits idx
+        fu = face_uv[f[idx]]  # (k, 3, 2): uv of vertex 0, then edges to vertices 1, 2
+        out = fu[:, 1] * bu[idx, None]
+        out += fu[:, 2] * bv[idx, None]
+        out += fu[:, 0]
+        return out
+
     li = np.flatnonzero(is_leaf)
     if li.size:
-        m2, dmg = _leaf_material(scene, f[li], uv[li], mat[li])
+        m2, dmg = _leaf_material(scene, f[li], uv_at(li), mat[li])
         mat[li] = m2
         labels[li[dmg]] = sc.DAMAGED
     target_temp = None
     ti = np.flatnonzero(is_target)
     if ti.size and scene.texture is not None:
-        tm, target_temp = scene.texture.lookup(uv[ti])
+        tm, target_temp = scene.texture.lookup(uv_at(ti))
         mat[ti] = tm
     cl = channel_light(weights, light, scene)
     A, B, Cd, D, E, F = _material_tables(cl, canopy_scattering)
