@@ -84,7 +84,7 @@ def vignetting_gain(width: int, height: int, strength: float) -> np.ndarray:
 def auto_exposure(refl: np.ndarray, e_band: np.ndarray, cam: CameraConfig, target: float) -> float:
     """Exposure (s) putting the 99.5th percentile of the ideal DN at ``target`` × full scale."""
     c1 = cam.response_coefficients[0]
-    hp = np.percentile((refl * e_band[None, None, :]).reshape(-1), 99.5) / np.pi
+    hp = float(np.percentile((refl * e_band.astype(refl.dtype)).reshape(-1), 99.5)) / np.pi
     if hp <= 0:
         return 0.01
     t = target * cam.max_dn / (c1 * hp)
@@ -355,7 +355,11 @@ def _correspond(
     A point is visible when it projects inside the slave image and the slave's own first
     hit at the rounded pixel lies within 5 mm (camera z) of it.
     """
-    pc = (X - cam.C.astype(np.float32)) @ cam.R.astype(np.float32)
+    d = [X[:, k] - np.float32(cam.C[k]) for k in range(3)]
+    pc = np.empty((len(X), 3), np.float32)  # camera frame: (X - C) @ R
+    for j in range(3):
+        R = cam.R[:, j].astype(np.float32)
+        pc[:, j] = d[0] * R[0] + d[1] * R[1] + d[2] * R[2]
     xy = np.full((len(X), 2), np.nan, np.float32)
     front = hit & (pc[:, 2] > 1e-9)
     if distort and cam.has_distortion:
