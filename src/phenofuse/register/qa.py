@@ -223,6 +223,48 @@ def control_point_error_mm(
     return d * np.asarray(depth_m, float) / float(slave_focal_px) * 1000.0
 
 
+def correspondence_control_points(
+    correspondence: np.ndarray,
+    visible: np.ndarray,
+    depth_m: np.ndarray,
+    mask: np.ndarray | None = None,
+    n: int = 200,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Draw true control points from a dense master -> slave correspondence (simulator truth).
+
+    Parameters
+    ----------
+    correspondence
+        H x W x 2 slave pixel (x, y) of each master pixel (px).
+    visible
+        H x W bool, the master point is visible in the slave.
+    depth_m
+        H x W master-frame depth (m), NaN = no surface.
+    mask
+        Optional H x W bool restriction (e.g. the master plant mask: "canopy" points).
+    n
+        Number of points (fewer when fewer pixels qualify).
+    seed
+        Seed of the random draw.
+
+    Returns
+    -------
+    master_px, slave_px : numpy.ndarray
+        N x 2 master and true slave pixel positions (px).
+    depth : numpy.ndarray
+        N depths of the points (m), for :func:`control_point_error_mm`.
+    """
+    ok = visible & np.isfinite(depth_m) & np.all(np.isfinite(correspondence), axis=2)
+    if mask is not None:
+        ok &= mask
+    ys, xs = np.nonzero(ok)
+    idx = np.random.default_rng(seed).choice(len(ys), size=min(n, len(ys)), replace=False)
+    ys, xs = ys[idx], xs[idx]
+    master_px = np.stack([xs, ys], axis=1).astype(float)
+    return master_px, correspondence[ys, xs].astype(float), depth_m[ys, xs].astype(float)
+
+
 def mutual_information(
     a: np.ndarray, b: np.ndarray, valid: np.ndarray | None = None, bins: int = 64
 ) -> float:
