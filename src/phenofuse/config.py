@@ -475,6 +475,10 @@ class TraitParams(Section):
     min_organ_pixels: int = field(
         50, description="Organs with fewer pixels get no per-organ values", unit="px", ge=1
     )
+    thermal: ThermalParams = field(
+        default_factory=lambda: ThermalParams(),
+        description="Canopy temperature and CWSI (Jones 1999 references)",
+    )
 
 
 class CampaignConfig(Section):
@@ -598,5 +602,7 @@ from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
 from phenofuse.register.params import RegistrationParams  # noqa: E402
 from phenofuse.segment.params import OrganParams  # noqa: E402
 from phenofuse.stereo.params import StereoParams  # noqa: E402
+from phenofuse.traits.thermal import ThermalParams  # noqa: E402
 
+TraitParams.model_rebuild()
 CampaignConfig.model_rebuild()

@@ -15,6 +15,7 @@ from typing import Any
 from zoneinfo import ZoneInfo
 
 import numpy as np
+import pandas as pd
 
 from phenofuse.calibrate.cli_ddtm import load_ddtm
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
@@ -52,6 +53,7 @@ from phenofuse.stereo.descriptors import ear_top_height
 from phenofuse.stereo.errors import StereoInputError
 from phenofuse.stereo.params import StereoParams
 from phenofuse.traits import INDICES, compute_index, organ_median
+from phenofuse.traits import thermal as th
 
 
 def plant_step(ctx: StepContext) -> StepOutput:
@@ -158,6 +160,13 @@ def load_panel(cfg) -> PanelConfig | None:
     return PanelConfig.load(path) if path is not None and path.is_file() else None
 
 
+def weather_context(weather: pd.DataFrame | None) -> dict[str, list] | None:
+    """The weather table as JSON-able columns (it enters the cache key of the steps using it)."""
+    if weather is None or weather.empty:
+        return None
+    return {c: weather[c].tolist() for c in weather.columns}
+
+
 def campaign_context(panel_cfg, panel_results, campaign, params) -> dict[str, Any]:
     """Campaign-level inputs of the canopy captures, from the panel captures' results.
 
@@ -185,7 +194,12 @@ def campaign_context(panel_cfg, panel_results, campaign, params) -> dict[str, An
             rp.panel_tolerance,
         )
         corrections[date] = corr.as_dict()
-    return {"panel_config": panel_cfg, "panels": obs, "panel_corrections": corrections}
+    return {
+        "panel_config": panel_cfg,
+        "panels": obs,
+        "panel_corrections": corrections,
+        "weather": weather_context(campaign.weather),
+    }
 
 
 def _observation(o: dict) -> PanelObservation:
@@ -674,6 +688,29 @@ def organs_step(ctx: StepContext) -> StepOutput:
     return out
 
 
+def _cwsi_traits(ctx: StepContext, temperature, sunny, brf_meta, p: TraitParams):
+    """CWSI of the sunny leaves (SPEC §6): Jones (1999) wet/dry references from the weather of
+    the 5 min before the capture."""
+    weather = ctx.context.get("weather")
+    tp = p.thermal
+    if not weather or np.count_nonzero(sunny) < p.min_organ_pixels:
+        return []
+    try:
+        t_leaf = th.sunny_leaf_temperature_c(temperature, sunny, tp)
+        mean = th.weather_window(pd.DataFrame(weather), ctx.capture.time, tp.window_min)
+        t_wet, t_dry = th.reference_temperatures(mean, brf_meta["sun_zenith_deg"], tp)
+    except th.ThermalInputError as exc:
+        ctx.warnings.append((f"thermal_{exc.reason}", str(exc)))
+        return []
+    value = float(th.cwsi(t_leaf, t_wet, t_dry))
+    method = (
+        f"cwsi_jones1999(window={tp.window_min:g}min,absorbance={tp.leaf_absorbance:g},"
+        f"wind_factor={tp.wind_factor:g},leaf={tp.leaf_length_m:g}m,"
+        f"t_wet={t_wet:.2f},t_dry={t_dry:.2f})"
+    )
+    return [TraitValue("sunny_leaves", "cwsi", value, "1", method)]
+
+
 def traits_step(ctx: StepContext) -> StepOutput:
     """Per-organ BRF medians and vegetation indices (SPEC §6)."""
     p: TraitParams = ctx.params  # type: ignore[assignment]
@@ -698,6 +735,8 @@ def traits_step(ctx: StepContext) -> StepOutput:
         temperature = ctx.product(f"aligned_{thermal}")
         if temperature.shape != labels.shape:
             temperature = None
+    if temperature is not None and "sunny_leaves" in masks:
+        out.traits.extend(_cwsi_traits(ctx, temperature, masks["sunny_leaves"], meta, p))
     for organ, m in masks.items():
         if (
             temperature is not None
@@ -819,6 +858,7 @@ STEPS: tuple[Step, ...] = (
         sensors=(("master",),),
         needs=("brf", "organs"),
         section="traits",
+        context=("weather",),
         version="1",
         description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ",
     ),
