@@ -143,3 +143,38 @@ def test_accurate_bspline_on_synthetic(capture):
         name="ms490",
     )
     assert fine.attempts[0].reason.startswith("skipped: fine B-spline is mono-modal")
+
+
+def test_bspline_working_resolution(capture):
+    """Elastix at half size (upsampled field) keeps most of the full-size B-spline's gain."""
+    from phenofuse.register.bspline import working_factor
+
+    assert working_factor((1024, 1280), 640) == 2
+    assert working_factor((512, 640), 640) == 1
+    assert working_factor((1024, 1280), 0) == 1
+    d = canopy_distance(capture.depth)
+    m = capture.cameras["ms800"]
+    p = RegistrationParams(strategy="accurate")
+    p.bspline.working_max_side_px = 320  # 640 x 512 master -> elastix at 320 x 256
+    r = register_slave(
+        capture.images["ms800"],
+        capture.images["ms900"],
+        m,
+        capture.cameras["ms900"],
+        ["bspline"],
+        p,
+        d,
+        name="ms900",
+    )
+    assert r.method == "bspline"
+    assert r.attempts[-1].metrics["working_factor"] == 2.0
+    P, Q, Z = capture.control_points("ms900", n=200, seed=3)
+    f = capture.cameras["ms900"].K[0, 0]
+    e_bs = np.nanmean(control_point_error_mm(r.transform, P, Q, Z, f))
+    H = geometric_ddtm(capture.cameras["ms900"], m, d)
+    e_dd = np.nanmean(control_point_error_mm(Transform.homography(H, (512, 640)), P, Q, Z, f))
+    # measured 0.80 mm at half size vs 15.8 mm for the DDTM on these points (full size
+    # ~0.6 mm); a wrong x2 scaling or a half-pixel shift of the upsampled field adds >= 1 px
+    # (1-2 mm at this scale), which 1.5 mm is meant to catch
+    assert e_bs < 1.5, (e_bs, e_dd)
+    assert e_bs < 0.2 * e_dd, (e_bs, e_dd)

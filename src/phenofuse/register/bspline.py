@@ -6,6 +6,9 @@ coordinates, which is turned into a dense displacement field with transformix an
 with the global homography, so the slave is resampled only once.
 
 Speed notes (measured on 2 cores, 1280 x 1024, see ``benchmarks/registration.py``):
+elastix runs at a working resolution (``working_max_side_px``, default 640: half size for the
+1280 x 1024 master) with the grid spacings kept in full-resolution px, and the displacement
+field is upsampled back (bilinear, x factor);
 elastix' own result image (a cubic B-spline resampling) is not needed and is skipped
 (``WriteResultImage false`` + our single bilinear remap); threads are set once, globally,
 through ``itk.MultiThreaderBase.SetGlobalDefaultNumberOfThreads`` because setting them on the
@@ -15,8 +18,10 @@ thousand samples per iteration replaces the slow full-image sampling.
 
 from __future__ import annotations
 
+import math
 import tempfile
 
+import cv2
 import numpy as np
 
 from phenofuse.register.methods import MethodOutput, prewarp
@@ -88,6 +93,21 @@ def jacobian_determinant(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     return ((1.0 + dxx) * (1.0 + dyy) - dxy * dyx).astype(np.float32)
 
 
+def working_factor(shape: tuple[int, int], max_side_px: int) -> int:
+    """Integer downsampling bringing the longer side of ``shape`` to <= ``max_side_px``."""
+    if max_side_px <= 0:
+        return 1
+    return max(1, math.ceil(max(shape) / max_side_px))
+
+
+def _down(image: np.ndarray, factor: int) -> np.ndarray:
+    if factor == 1:
+        return image
+    h, w = image.shape[:2]
+    size = (max(1, round(w / factor)), max(1, round(h / factor)))
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
 def register_bspline(
     master: np.ndarray,
     slave: np.ndarray,
@@ -118,7 +138,8 @@ def register_bspline(
     MethodOutput
         Dense transform (its ``H`` is ``H_global``); metrics ``min_jacobian``,
         ``max_jacobian``, ``fold_fraction``, ``max_displacement_px``,
-        ``mean_displacement_px``, ``final_grid_px``.
+        ``mean_displacement_px``, ``final_grid_px`` (full-resolution px),
+        ``working_factor`` (downsampling elastix ran at).
 
     Raises
     ------
@@ -133,18 +154,26 @@ def register_bspline(
     valid = np.isfinite(pw)
     if valid.mean() < 0.2:
         raise RegistrationError("bspline: the pre-warped slave covers < 20 % of the master")
-    fixed = itk.GetImageFromArray(np.ascontiguousarray(normalise(master)))
-    moving_arr = normalise(pw, valid)
+    schedule = p.fine_grid_schedule_px if fine else p.grid_schedule_px
+    f = working_factor(shape, p.working_max_side_px)
+    if f > 1:
+        # grids stay the same in full-resolution px (at least 1 working px)
+        schedule = [max(1, round(g / f)) for g in schedule]
+    fixed = itk.GetImageFromArray(np.ascontiguousarray(_down(normalise(master), f)))
+    moving_arr = _down(normalise(pw, valid), f)
     moving = itk.GetImageFromArray(np.ascontiguousarray(moving_arr))
-    po = parameter_map(p, p.fine_grid_schedule_px if fine else p.grid_schedule_px)
+    po = parameter_map(p, schedule)
     kwargs = {}
     if p.use_masks:
         fmask = np.isfinite(np.asarray(master, dtype=np.float32)) if master.ndim == 2 else None
         if master_mask is not None:
             fmask = master_mask if fmask is None else (fmask & master_mask)
         fmask = valid if fmask is None else (fmask & valid)
-        kwargs["fixed_mask"] = itk.GetImageFromArray(np.ascontiguousarray(fmask.astype(np.uint8)))
-        kwargs["moving_mask"] = itk.GetImageFromArray(np.ascontiguousarray(valid.astype(np.uint8)))
+        # a working pixel is inside a mask only when all its full-resolution pixels are
+        fm = _down(fmask.astype(np.float32), f) > 0.999
+        mm = _down(valid.astype(np.float32), f) > 0.999
+        kwargs["fixed_mask"] = itk.GetImageFromArray(np.ascontiguousarray(fm.astype(np.uint8)))
+        kwargs["moving_mask"] = itk.GetImageFromArray(np.ascontiguousarray(mm.astype(np.uint8)))
     try:
         _, result = itk.elastix_registration_method(
             fixed, moving, parameter_object=po, log_to_console=False, **kwargs
@@ -158,8 +187,11 @@ def register_bspline(
             f"bspline: elastix failed: {str(exc).splitlines()[0][:200]}"
         ) from exc
     disp = np.asarray(itk.GetArrayFromImage(field), dtype=np.float32)
-    dx, dy = disp[..., 0], disp[..., 1]
     h, w = shape
+    if f > 1:
+        # working px -> full-resolution px; cv2's half-pixel convention keeps pixel centres
+        disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR) * float(f)
+    dx, dy = np.ascontiguousarray(disp[..., 0]), np.ascontiguousarray(disp[..., 1])
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     # master px -> pre-warped px (p + D(p)) -> slave px (inverse of the global homography)
     pts = np.column_stack([(xs + dx).ravel(), (ys + dy).ravel()])
@@ -175,6 +207,7 @@ def register_bspline(
         "fold_fraction": float((jac[inside] <= 0).mean()) if np.any(inside) else float("nan"),
         "max_displacement_px": float(mag[inside].max()) if np.any(inside) else float("nan"),
         "mean_displacement_px": float(mag[inside].mean()) if np.any(inside) else float("nan"),
-        "final_grid_px": float((p.fine_grid_schedule_px if fine else p.grid_schedule_px)[-1]),
+        "final_grid_px": float(schedule[-1] * f),
+        "working_factor": float(f),
     }
     return MethodOutput(Transform.from_maps(map_x, map_y, H_global), metrics)

@@ -114,6 +114,14 @@ class BsplineParams(Section):
         unit="px",
         min_length=1,
     )
+    working_max_side_px: int = field(
+        640,
+        description="Elastix runs on the master and pre-warped slave downsampled by the "
+        "smallest integer factor that brings the longer side to at most this (grid spacings "
+        "divided by it, the displacement field upsampled back); 0 = full resolution",
+        unit="px",
+        ge=0,
+    )
     metric: Literal["AdvancedMattesMutualInformation", "NormalizedMutualInformation"] = field(
         "AdvancedMattesMutualInformation",
         description="Elastix similarity metric (mutual information, multimodal)",
