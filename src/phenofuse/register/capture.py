@@ -285,7 +285,13 @@ def register_slave(
                 p.depth.hole_fill_min_valid,
                 p.depth.hole_fill_iterations,
             )
-            if not np.all(np.isfinite(filled)) and rest:
+            holes = float(np.mean(~np.isfinite(filled)))
+            if 0 < holes < p.depth.stand_in_min_hole_fraction:
+                stand_in = Transform.homography(H_ddtm, shape)
+                attempts.append(
+                    Attempt("stand-in:ddtm", True, f"holes {100 * holes:.1f} % of the master")
+                )
+            elif holes > 0 and rest:
                 sub = register_slave(
                     master,
                     slave,

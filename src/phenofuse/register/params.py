@@ -186,6 +186,15 @@ class DepthParams(Section):
         ge=0,
         le=100,
     )
+    stand_in_min_hole_fraction: float = field(
+        0.2,
+        description="The strategy's stand-in chain (ECC...) is run for the master pixels left "
+        "without depth only when they are at least this share of the master; fewer take the "
+        "DDTM at the canopy distance (full-size stereo leaves ~14 % after hole filling; the "
+        "ECC stand-ins cost 7 s per capture for 0.01 mm, benchmarks/registration.py)",
+        ge=0,
+        le=1,
+    )
     refine: Literal["none", "ecc_translation", "ecc_affine"] = field(
         "none", description="Optional light ECC refinement of the depth warp"
     )
