@@ -19,7 +19,11 @@ overcast) at scale 0.25.
   slave focal length), plausible runs only;
 * plant-mask error: % of 900-nm plant pixels (aligned) not plant in the 800-nm master;
 * seconds per capture: wall time of the method on all 7 slaves (490, 550, 680, 720, 900 nm,
-  left RGB, thermal; B-spline: the 6 optical ones), ``threads`` cores.
+  left RGB, thermal; B-spline: the 6 optical ones), ``threads`` cores, at the table's scale;
+* strategy seconds: ``register_capture`` (QA, fall-backs, fusion included) on one
+  full-resolution capture (BBCH 65, sunny; ``--strategy-scale``), the scale the speed targets
+  (depth <= 3 s, accurate <= 20 s on 2 cores) refer to. ITK is warmed up first (it loads its
+  templates lazily, 10-20 s once per process).
 
 The ``depth`` method is run twice: ``depth_truth`` with the simulator's truth master depth,
 ``depth`` with the stereo depth of the RGB pair (:func:`phenofuse.stereo.stereo_capture`)
@@ -111,11 +115,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 conditions at scale 0.25")
     ap.add_argument("--scale", type=float, default=None, help="resolution scale (default 0.5)")
+    ap.add_argument(
+        "--strategy-scale",
+        type=float,
+        default=None,
+        help="resolution of the capture the strategies are timed on (default 1, quick 0.25)",
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     scale = args.scale or (0.25 if args.quick else 0.5)
     conditions = QUICK_CONDITIONS if args.quick else CONDITIONS
+    strategy_scale = args.strategy_scale or (0.25 if args.quick else 1.0)
     cv2.setNumThreads(args.threads)
     set_threads(args.threads)
     p = RegistrationParams()
@@ -199,19 +210,33 @@ def main() -> None:
                 f"{'NA' if e900 is None else f'{e900:.2f}'} mm",
                 flush=True,
             )
-        for strat in STRATEGIES:
-            t0 = time.perf_counter()
-            register_capture(
-                master,
-                {s: cap.images[s] for s in SLAVES},
-                cams,
-                RegistrationParams(strategy=strat),
-                depth=stereo,
-                full_scale=full,
-            )
-            strategy_s[strat].append(time.perf_counter() - t0)
-            print(f"  strategy {strat:10s} {strategy_s[strat][-1]:6.2f} s", flush=True)
         per_capture.append(row)
+
+    # strategies (what the speed targets refer to): one capture at the strategy scale
+    t = time.perf_counter()
+    cap = simulate_capture(stage_bbch=65, cloudiness=0.0, resolution_scale=strategy_scale, seed=20)
+    cams = rig_cameras(cap.rig)
+    full = {n: c.max_dn for n, c in cap.rig.cameras.items() if c.max_dn is not None}
+    stereo, _ = stereo_master_depth(cap, cams, p)
+    print(
+        f"strategy capture BBCH 65 sunny at scale {strategy_scale:g}: "
+        f"{time.perf_counter() - t:.1f} s (simulation + stereo)",
+        flush=True,
+    )
+    for strat in STRATEGIES:
+        sp = RegistrationParams(strategy=strat)
+        sp.bspline.threads = args.threads
+        t0 = time.perf_counter()
+        register_capture(
+            cap.images["ms800"],
+            {s: cap.images[s] for s in SLAVES},
+            cams,
+            sp,
+            depth=stereo,
+            full_scale=full,
+        )
+        strategy_s[strat].append(time.perf_counter() - t0)
+        print(f"  strategy {strat:10s} {strategy_s[strat][-1]:6.2f} s", flush=True)
 
     rows = []
     print(
@@ -249,7 +274,8 @@ def main() -> None:
         )
     strat_rows = {k: float(np.mean(v)) for k, v in strategy_s.items()}
     print(
-        "\nstrategy seconds per capture (7 slaves, register_capture, stereo depth):",
+        f"\nstrategy seconds per capture at scale {strategy_scale:g} (7 slaves, "
+        "register_capture, stereo depth):",
         {k: round(v, 2) for k, v in strat_rows.items()},
         "| targets: depth <= 3 s, accurate <= 20 s",
     )
@@ -264,6 +290,7 @@ def main() -> None:
                     "source": "phenofuse.simulate.simulate_capture (cameras 1.6 m above soil)",
                     "scale": scale,
                     "conditions": [{"bbch": b, "cloudiness": c} for b, c in conditions],
+                    "strategy_scale": strategy_scale,
                     "threads": args.threads,
                     "load_average": list(load),
                     "total_seconds": total,
