@@ -42,7 +42,8 @@ from phenofuse.simulate.spectra import WAVELENGTHS, band_integral, channel_weigh
 
 
 def camera_weights(cam: CameraConfig) -> np.ndarray:
-    """Spectral channel weights (C, L) of a camera (thermal: a broadband placeholder)."""
+    """Spectral channel weights (C, L) of a camera (thermal: flat weights over the optical
+    range; its image itself comes from the temperature model)."""
     if cam.kind == "thermal":
         return np.ones((1, len(WAVELENGTHS)))
     return channel_weights(cam.kind, cam.band_nm, cam.bandwidth_nm)
