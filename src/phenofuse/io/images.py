@@ -74,9 +74,13 @@ def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
 
 
 def read_pages(path: str | Path) -> list[np.ndarray]:
-    """The pages of a multi-page TIFF written by :func:`write_tiff` from a list of arrays."""
-    arr = tifffile.imread(path)
-    return list(arr) if arr.ndim == 3 else [arr]
+    """Every page of a TIFF (a multi-band ``brf.tif`` written by :func:`write_tiff` from a
+    list of arrays has one page per band; a single-page image comes back whole)."""
+    with tifffile.TiffFile(path) as tif:
+        if len(tif.series) == 1 and len(tif.pages) == 1:
+            arr = tif.series[0].asarray()
+            return [arr[0] if arr.ndim == 3 and arr.shape[0] == 1 else arr]
+        return [p.asarray() for p in tif.pages]
 
 
 def image_shape(path: str | Path) -> tuple[int, ...]:

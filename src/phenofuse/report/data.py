@@ -10,9 +10,9 @@ from pathlib import Path
 import duckdb
 import numpy as np
 import pandas as pd
-import tifffile
 
 from phenofuse.config import CampaignConfig
+from phenofuse.io.images import read_pages
 
 
 @dataclass
@@ -106,14 +106,6 @@ def load_report_data(output_dir: str | Path, campaign_toml: str | Path | None = 
 
 
 # ------------------------------------------------------------------------- rasters
-def read_pages(path: Path) -> list[np.ndarray]:
-    """Every page of a TIFF (a multi-band ``brf.tif`` has one page per band)."""
-    with tifffile.TiffFile(path) as tif:
-        if len(tif.series) == 1 and len(tif.pages) == 1:
-            return [tif.series[0].asarray()]
-        return [p.asarray() for p in tif.pages]
-
-
 @dataclass
 class CaptureRasters:
     """The rasters of one capture the gallery shows (None where absent or unreadable)."""
