@@ -138,7 +138,7 @@ def test_leaf_angle_on_simulator(sim_run):
     truth_at = float(zen[a.centres[:, 0], a.centres[:, 1]].mean())
     # The method on the scene's exact 3-D points (rendered depth): plane fits that keep to
     # the centre's surface recover the visible-leaf angle at the same centres within 5°
-    # (measured 42.6° vs 44.0°); without the depth-step cut they give ~75°.
+    # (measured 41.6° vs 44.0°); without the depth-step cut they give ~75°.
     cams = rig_cameras(cap["rig"])
     left = cams["rgb_left"]
     h, w = cap["depth"].shape
@@ -149,13 +149,24 @@ def test_leaf_angle_on_simulator(sim_run):
     ex_truth = float(zen[ex.centres[:, 0], ex.centres[:, 1]].mean())
     print(
         f"stereo leaf angle {a.mean_deg:.1f}° vs truth {truth_at:.1f}° at {a.angles_deg.size} "
-        f"fits; exact geometry {ex.mean_deg:.1f}° vs {ex_truth:.1f}°"
+        f"fits, agreement {a.agreement:.2f}; exact geometry {ex.mean_deg:.1f}° vs "
+        f"{ex_truth:.1f}°, agreement {ex.agreement:.2f}; qc {res.qc}"
     )
     assert abs(ex.mean_deg - ex_truth) <= 5.0
-    # Stereo depth at 1 mm px is too noisy / smeared for 7-mm leaf patches: the measured
-    # bias is +17-19° (issue #4's 5° bound is not met, see docs/stereo.md). Hold the
-    # present level so a regression shows.
-    assert abs(a.mean_deg - truth_at) <= 25.0
+    # on exact points side-by-side windows agree on the inclination (measured 0.74, stereo
+    # 0.19-0.20): the agreement separates measured leaf shape from noise
+    assert ex.agreement >= 0.6 and ex.agreement >= a.agreement + 0.3
+    # Stereo depth, issue #4's 5° bound: met numerically, NOT as a measurement. Least squares
+    # along the viewing rays (errors lie along the rays) replaced total least squares, which
+    # tilted the noisy fits towards vertical (60.9° / 61.7°); measured 46.6° vs 43.9° (sunny)
+    # and 46.3° vs 43.1° (overcast) at the same centres (+5.3 / +5.0° against the mean over
+    # all visible leaf pixels, 41.3°). But the estimate is noise-dominated: side-by-side fits
+    # agree little (0.19 / 0.20 against 0.74 on exact points, flagged in qc) and, binned by
+    # the true angle at the centres, it moves from 43° to 51° while the truth goes from 10°
+    # to 70° (docs/stereo.md): its closeness to the truth's mean is not evidence of accuracy.
+    assert abs(a.mean_deg - truth_at) <= 5.0
+    assert a.agreement < StereoParams().leaf_angle_min_agreement
+    assert any(q.startswith("leaf_angle_noise_dominated:") for q in res.qc)
 
 
 def test_clamped_disparity_range_on_small_simulated_pair(sim_run):

@@ -215,6 +215,37 @@ def test_leaf_angles_of_analytic_planes():
     assert np.isnan(leaf_angles(pts, np.zeros_like(mask)).mean_deg)
 
 
+def test_leaf_angles_with_depth_noise_along_the_rays():
+    """A 30° plane seen at 1.4 m through a pinhole (1-mm pixels), stereo-like errors: 3 mm
+    (sigma_z ~ z^2 sigma_d / (b f) at 0.12 px for the thesis pair) along each viewing ray,
+    white, seed 0. Total least squares on 7-px windows tilts towards vertical (the cloud is
+    longer along the ray than across the +-3-px window); least squares along the ray keeps
+    an unbiased gradient, so its mean angle only carries the small positive bias of the
+    norm of a noisy gradient (per-component sd 3 mm / (2 mm * 7) ~ 0.2 -> ~+2°)."""
+    H, W, f, z0 = 200, 200, 1400.0, 1.4
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - W / 2) / f, (v - H / 2) / f, np.ones_like(u)], -1)
+    t = np.tan(np.radians(30.0))
+    # plane z = z0 + t y  <=>  ray depth s: s (1 - t r_y) = z0
+    s = z0 / (1.0 - t * rays[..., 1])
+    rng = np.random.default_rng(0)
+    noisy = s + rng.normal(0.0, 0.003, s.shape)
+    pts = (rays * noisy[..., None]).astype(np.float32)
+    mask = np.ones((H, W), bool)
+    tls = leaf_angles(pts, mask, 7, 0.5, 4, max_step_m=None, fit="tls")
+    ols = leaf_angles(pts, mask, 7, 0.5, 4, max_step_m=None, fit="ray_ols")
+    exact = leaf_angles((rays * s[..., None]).astype(np.float32), mask, 7, 0.5, 4)
+    assert exact.mean_deg == pytest.approx(30.0, abs=0.05) and exact.agreement > 0.999
+    assert ols.mean_deg == pytest.approx(30.0, abs=3.0)  # measured 31.1
+    assert tls.mean_deg > 45.0  # measured 71
+    # one plane: every window shares the true inclination; white noise only adds to the
+    # spread, and the agreement is the share of the true inclination in it
+    assert 0.3 < ols.agreement < 0.95  # measured 0.81
+    # a horizontal plane with the same noise: the inclinations are noise only
+    flat = (rays * (z0 + rng.normal(0.0, 0.003, s.shape))[..., None]).astype(np.float32)
+    assert abs(leaf_angles(flat, mask, 7, 0.5, 4, max_step_m=None).agreement) < 0.1  # 0.006
+
+
 def test_range_clamped_to_width_and_tiny_grid_rejected():
     rng = np.random.default_rng(5)
     base = cv2.GaussianBlur(rng.random((64, 120)).astype(np.float32), (0, 0), 1.0)

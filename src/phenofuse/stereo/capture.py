@@ -53,7 +53,9 @@ class StereoResult:
     binning : int
         Binning factor used for matching.
     qc : list of str
-        Short notes (``disparity_range_widened:64->96``, ``no_ear_mask``...).
+        Short notes (``disparity_range_widened:64->96``, ``no_ear_mask``,
+        ``leaf_angle_noise_dominated:0.17`` when neighbouring plane fits disagree, i.e. the
+        depth is too noisy at the fit window's scale for the leaf angle to mean much...).
     """
 
     depth: np.ndarray
@@ -233,9 +235,12 @@ def stereo_capture(
         params.leaf_angle_bin_deg,
         max_residual_m=params.leaf_angle_max_residual_m,
         max_step_m=params.leaf_angle_max_step_m,
+        fit=params.leaf_angle_fit,
     )
     if np.isfinite(angles.mean_deg):
         traits["leaf_angle_mean"] = (angles.mean_deg, "deg")
+        if not angles.agreement >= params.leaf_angle_min_agreement:  # NaN: cannot tell
+            qc.append(f"leaf_angle_noise_dominated:{angles.agreement:.2f}")
     else:
         qc.append("leaf_angle_unavailable")
     if "height_median" not in traits:

@@ -2,9 +2,11 @@
 
 * Height descriptors: median, 75th and 95th percentiles and mean of plant-pixel heights.
 * Ear-top height: mean over ear objects of each object's 95th-percentile height.
-* Leaf angle: a plane is fitted (total least squares: smallest eigenvector of the 3-D
-  covariance) to the leaf points of a window around each sampled leaf pixel; the leaf angle
-  is the zenith angle of the plane's normal, i.e. its angle to the vertical.
+* Leaf angle: a plane is fitted to the leaf points of a window around each sampled leaf
+  pixel; the leaf angle is the zenith angle of the plane's normal, i.e. its angle to the
+  vertical. The default fit is least squares of the position along the window's viewing
+  ray on the two lateral coordinates (stereo errors lie along the rays); total least squares
+  (smallest eigenvector of the 3-D covariance) is kept as an option.
 * Plausible height %: share of plant pixels whose height lies between the ground and the
   plausible top (``plausible_min_distance_m`` below the cameras).
 * Canopy distance: median depth of the plant pixels.
@@ -13,6 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -37,6 +40,15 @@ class LeafAngles:
     centres : numpy.ndarray
         int ``N x 2`` (row, column) of each fitted window's centre in the grid of the
         points given to :func:`leaf_angles` (same order as ``angles_deg``).
+    agreement : float
+        Neighbour agreement of the fitted inclinations: for pairs of non-overlapping
+        windows of one surface piece, side by side, ``mean(s_i . s_j) / mean(|s|^2)`` with
+        ``s = sin(zenith) * (horizontal direction of the normal)``. Independent fit errors
+        add to the denominator only, so this estimates the share of the spread of ``s`` that
+        is leaf shape rather than noise (1 = smooth leaves, no noise; ~0 = the fitted angles
+        are noise). NaN when no pair exists.
+    n_pairs : int
+        Window pairs behind ``agreement``.
     """
 
     mean_deg: float
@@ -44,6 +56,8 @@ class LeafAngles:
     bin_edges_deg: np.ndarray
     fractions: np.ndarray
     centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    agreement: float = float("nan")
+    n_pairs: int = 0
 
 
 def height_descriptors(
@@ -179,15 +193,29 @@ def leaf_angles(
     up: np.ndarray | None = None,
     max_residual_m: float | None = None,
     max_step_m: float | None = 0.004,
+    fit: Literal["ray_ols", "tls"] = "ray_ols",
 ) -> LeafAngles:
     """Leaf zenith angles from planes fitted to the 3-D points of leaf pixels.
 
     The leaf mask is first cut into smooth surface pieces at depth steps
-    (:func:`surface_segments`); each plane is fitted (total least squares) to the points of
-    a ``window x window`` neighbourhood that belong to the same piece as the window's
-    centre. Without the cut, a window holding two overlapping leaves (or a leaf and the
-    ground) is fitted by a steep plane joining the two layers, which biases the mean angle
-    towards 90° (in a dense canopy most windows hold several layers).
+    (:func:`surface_segments`); each plane is fitted to the points of a ``window x window``
+    neighbourhood that belong to the same piece as the window's centre. Without the cut, a
+    window holding two overlapping leaves (or a leaf and the ground) is fitted by a steep
+    plane joining the two layers, which biases the mean angle towards 90° (in a dense
+    canopy most windows hold several layers).
+
+    Plane fit (``fit``). Stereo points are ``P = z(d) r(u, v)``: the error of the disparity
+    ``d`` moves a point along its viewing ray ``r`` (``sigma_z ~ z^2 sigma_d / (b f)``,
+    ~3 mm at 1.4 m for the thesis pair and 0.12 px), the lateral error is ~``sigma_z``
+    times the window's angular size (< 0.01 mm). ``"ray_ols"`` therefore fits, in a frame
+    whose third axis ``w`` is the window's mean ray, ``w = w0 + g . (s, t)`` by least
+    squares on the lateral coordinates ``(s, t)``: errors in the regressand only, so the
+    gradient ``g`` is unbiased and the normal is ``(-g, 1)``. ``"tls"`` (smallest
+    eigenvector of the 3-D covariance) assumes isotropic errors: when ``sigma_z`` is
+    comparable to the window's lateral spread (a 7-px window spans +-2 px), the point
+    cloud is elongated along the ray and the smallest-variance direction turns
+    horizontal, i.e. the fitted planes tilt towards vertical (on the simulator's stereo
+    depth: 62° for TLS against 46° for ray OLS, truth 44°). Both agree on exact points.
 
     Parameters
     ----------
@@ -212,6 +240,10 @@ def leaf_angles(
     max_step_m
         Depth step between neighbouring pixels that separates two surfaces (m); None fits
         every leaf point of the window (no cut).
+    fit
+        ``"ray_ols"`` (least squares along the viewing ray, default) or ``"tls"`` (total
+        least squares). ``max_residual_m`` is the RMS distance along the ray for the first,
+        to the plane for the second.
 
     Returns
     -------
@@ -260,9 +292,14 @@ def leaf_angles(
         q = q.reshape(q.shape[0], 3, -1)
         mean = q.sum(axis=2) / n[:, None]
         cov = np.einsum("nip,njp->nij", q, q) / n[:, None, None] - mean[:, :, None] * mean[:, None]
-        vals, vecs = np.linalg.eigh(cov)
-        normals.append(vecs[:, :, 0])
-        resid.append(np.sqrt(np.maximum(vals[:, 0], 0.0)))
+        if fit == "tls":
+            vals, vecs = np.linalg.eigh(cov)
+            normals.append(vecs[:, :, 0])
+            resid.append(np.sqrt(np.maximum(vals[:, 0], 0.0)))
+        else:
+            nrm_i, res_i = _ray_ols_normals(cov, mean + centre)
+            normals.append(nrm_i)
+            resid.append(res_i)
         kept.append(np.column_stack([yy, xx]))
     if not normals:
         return empty
@@ -277,9 +314,84 @@ def leaf_angles(
     cosang = np.clip(np.abs(nrm @ up), 0.0, 1.0)
     angles = np.degrees(np.arccos(cosang))
     hist, _ = np.histogram(angles, bins=edges)
+    agreement, n_pairs = _neighbour_agreement(nrm, centres, labels, up, window, stride, H, W)
     return LeafAngles(
-        float(angles.mean()), angles, edges, hist / max(1, hist.sum()), centres.astype(int)
+        float(angles.mean()),
+        angles,
+        edges,
+        hist / max(1, hist.sum()),
+        centres.astype(int),
+        agreement,
+        n_pairs,
     )
+
+
+def _ray_ols_normals(cov: np.ndarray, mean_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plane normals by least squares along each window's mean viewing ray.
+
+    ``cov`` (n, 3, 3) is the covariance of each window's points, ``mean_pts`` (n, 3) their
+    mean in the camera frame (camera centre at the origin). Returns unit normals (n, 3) and
+    the RMS residual along the ray (n,) (m).
+    """
+    w = mean_pts / np.linalg.norm(mean_pts, axis=1, keepdims=True)
+    # lateral axes: e1 = (w_z, 0, -w_x) is orthogonal to w (non-zero: rays look forward)
+    e1 = np.column_stack([w[:, 2], np.zeros(len(w)), -w[:, 0]])
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(w, e1)
+    R = np.stack([e1, e2, w], axis=2)  # columns: s, t, w axes in the camera frame
+    c = np.einsum("nji,njk,nkl->nil", R, cov, R)  # covariance in the (s, t, w) frame
+    a, b, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    det = a * d - b * b
+    good = det > 1e-12 * np.maximum(a + d, 1e-30) ** 2
+    det = np.where(good, det, 1.0)
+    gs = (d * c[:, 0, 2] - b * c[:, 1, 2]) / det
+    gt = (a * c[:, 1, 2] - b * c[:, 0, 2]) / det
+    local = np.column_stack([-gs, -gt, np.ones(len(w))])
+    local /= np.linalg.norm(local, axis=1, keepdims=True)
+    nrm = np.einsum("nij,nj->ni", R, local)
+    res = np.sqrt(np.maximum(c[:, 2, 2] - gs * c[:, 0, 2] - gt * c[:, 1, 2], 0.0))
+    if not good.all():  # points on a line in the lateral plane: the TLS normal
+        vals, vecs = np.linalg.eigh(cov[~good])
+        nrm[~good] = vecs[:, :, 0]
+        res[~good] = np.sqrt(np.maximum(vals[:, 0], 0.0))
+    return nrm, res
+
+
+def _neighbour_agreement(
+    nrm: np.ndarray,
+    centres: np.ndarray,
+    labels: np.ndarray,
+    up: np.ndarray,
+    window: int,
+    stride: int,
+    H: int,
+    W: int,
+) -> tuple[float, int]:
+    """Share of the spread of the fitted inclination vectors that neighbouring
+    non-overlapping windows of one surface piece agree on (see :class:`LeafAngles`)."""
+    if nrm.shape[0] < 2:
+        return float("nan"), 0
+    n = nrm * np.where(nrm @ up < 0, -1.0, 1.0)[:, None]
+    s = n - (n @ up)[:, None] * up  # horizontal part: |s| = sin(zenith)
+    gy, gx = (centres[:, 0] - stride // 2) // stride, (centres[:, 1] - stride // 2) // stride
+    grid = np.full(
+        ((H - stride // 2 + stride - 1) // stride, (W - stride // 2 + stride - 1) // stride), -1
+    )
+    grid[gy, gx] = np.arange(len(gy))
+    gap = -(-window // stride)  # grid cells between centres of non-overlapping windows
+    pairs = []
+    for a, b in ((grid[:, :-gap], grid[:, gap:]), (grid[:-gap, :], grid[gap:, :])):
+        ok = (a >= 0) & (b >= 0)
+        i, j = a[ok], b[ok]
+        same = labels[centres[i, 0], centres[i, 1]] == labels[centres[j, 0], centres[j, 1]]
+        pairs.append(np.column_stack([i[same], j[same]]))
+    p = np.concatenate(pairs)
+    if p.shape[0] == 0:
+        return float("nan"), 0
+    si, sj = s[p[:, 0]], s[p[:, 1]]
+    cross = float(np.mean(np.sum(si * sj, axis=1)))
+    power = float(np.mean(0.5 * (np.sum(si * si, axis=1) + np.sum(sj * sj, axis=1))))
+    return (cross / power if power > 0 else float("nan")), int(p.shape[0])
 
 
 def height_traits(

@@ -290,6 +290,21 @@ class StereoParams(Section):
         unit="m",
         gt=0,
     )
+    leaf_angle_fit: Literal["ray_ols", "tls"] = field(
+        "ray_ols",
+        description="Plane fit of a window: least squares along the viewing ray (stereo "
+        "errors lie along the rays; unbiased gradient) or total least squares (isotropic "
+        "errors; tilts noisy fits towards vertical)",
+    )
+    leaf_angle_min_agreement: float = field(
+        0.4,
+        description="Neighbour agreement of the fitted inclinations (share of their spread "
+        "that side-by-side windows of one leaf share) below which the leaf angles are "
+        "flagged as noise-dominated in qc (exact simulated geometry 0.72-0.74, simulated "
+        "stereo depth 0.13-0.20)",
+        ge=0,
+        le=1,
+    )
     leaf_angle_stride_m: float = field(
         0.004,
         description="Distance between the centres of the plane fits at the canopy distance",
