@@ -11,8 +11,12 @@ from phenofuse.register.bspline import jacobian_determinant
 from phenofuse.register.fusion import largest_rectangle, local_mean
 from phenofuse.register.params import StrategyConfig
 from phenofuse.register.qa import (
+    Tolerance,
     checkerboard,
     control_point_error_mm,
+    depth_range,
+    deviation_tolerance,
+    expected_parallax_mm,
     field_plausibility,
     homography_plausibility,
     overlay,
@@ -25,16 +29,50 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 def test_homography_plausibility_rules():
     H0 = np.array([[1.0, 0, 10], [0, 1.0, -5], [0, 0, 1]])
-    assert homography_plausibility(H0 @ np.diag([1.0, 1.0, 1.0]), H0, (640, 512), PQ).ok
+    tol = Tolerance(mm=20.0, mm_per_slave_px=2.0, mm_per_master_px=2.0)  # 10 px
+    v = homography_plausibility(H0 @ np.diag([1.0, 1.0, 1.0]), H0, (640, 512), PQ, tol)
+    assert v.ok and v.metrics["deviation_px"] == pytest.approx(0.0, abs=1e-9)
     shifted = H0.copy()
-    shifted[0, 2] += 100
-    v = homography_plausibility(shifted, H0, (640, 512), PQ)
-    assert not v.ok and v.reason.startswith("corner_shift")
+    shifted[0, 2] += 11  # 11 px = 22 mm > 20 mm
+    v = homography_plausibility(shifted, H0, (640, 512), PQ, tol)
+    assert not v.ok and v.reason.startswith("deviation from DDTM 22.0 mm (11.0 px)")
+    shifted[0, 2] -= 2  # 9 px = 18 mm
+    assert homography_plausibility(shifted, H0, (640, 512), PQ, tol).ok
+    # only the part of the slave the DDTM puts inside the master frame is judged: a 2 %
+    # zoom about the master centre moves the far slave corners more than the inside ones
+    zoom = np.array([[1.02, 0, -6.4], [0, 1.02, -5.12], [0, 0, 1]]) @ H0
+    wide = homography_plausibility(zoom, H0, (1280, 1024), PQ, tol)
+    inner = homography_plausibility(zoom, H0, (1280, 1024), PQ, tol, master_shape=(512, 640))
+    assert inner.metrics["deviation_px"] < 0.5 * wide.metrics["deviation_px"]
     flipped = np.diag([-1.0, 1.0, 1.0]) @ H0
-    assert not homography_plausibility(flipped, H0, (640, 512), PQ).ok
+    assert not homography_plausibility(flipped, H0, (640, 512), PQ, tol).ok
     folded = np.array([[1.0, 0, 0], [0, 1.0, 0], [0.004, 0, 1]])  # horizon inside the frame
-    assert not homography_plausibility(folded, np.eye(3), (640, 512), PQ).ok
-    assert not homography_plausibility(np.full((3, 3), np.nan), H0, (640, 512), PQ).ok
+    assert not homography_plausibility(folded, np.eye(3), (640, 512), PQ, tol).ok
+    assert not homography_plausibility(np.full((3, 3), np.nan), H0, (640, 512), PQ, tol).ok
+
+
+def test_tolerance_is_physical_and_scale_free():
+    from phenofuse.geometry import rig_cameras
+    from phenofuse.simulate.rig import thesis_rig
+
+    full, quarter = rig_cameras(thesis_rig()), rig_cameras(thesis_rig(0.25))
+    rng = (1.30, 1.60)
+    # ms900 is 35 mm beside the master: b d (1/z_near - 1/z_far) = 0.035 x 1.45 x 0.1442 m
+    par = expected_parallax_mm(full["ms900"], full["ms800"], 1.45, rng)
+    assert par == pytest.approx(35.0 * 1.45 * (1 / 1.30 - 1 / 1.60), rel=1e-3)
+    # the DDTM plane always counts as one end of the range
+    assert expected_parallax_mm(full["ms900"], full["ms800"], 1.7, rng) == pytest.approx(
+        35.0 * 1.7 * (1 / 1.30 - 1 / 1.70), rel=1e-3
+    )
+    t1 = deviation_tolerance(full["ms900"], full["ms800"], 1.45, PQ, rng)
+    t4 = deviation_tolerance(quarter["ms900"], quarter["ms800"], 1.45, PQ, rng)
+    assert t1.mm == pytest.approx(PQ.max_deviation_mm + PQ.parallax_factor * par)
+    assert t4.mm == pytest.approx(t1.mm)  # same millimetres at any resolution ...
+    assert t1.slave_px == pytest.approx(4 * t4.slave_px, rel=1e-3)  # ... 4x the pixels
+    # without depth: distance -+ assumed_depth_range_m
+    t0 = deviation_tolerance(full["ms900"], full["ms800"], 1.45, PQ)
+    r = PQ.assumed_depth_range_m
+    assert t0.parallax_mm == pytest.approx(35.0 * 1.45 * (1 / (1.45 - r) - 1 / (1.45 + r)))
 
 
 def test_jacobian_detects_folds():
@@ -45,7 +83,16 @@ def test_jacobian_detects_folds():
     jac = jacobian_determinant(fold, np.zeros_like(fold))
     assert jac.max() < 0
     m = {"min_jacobian": float(jac.min()), "max_jacobian": 1.0, "max_displacement_px": 3.0}
-    assert not field_plausibility(m, PQ).ok
+    tol = Tolerance(mm=20.0, mm_per_slave_px=2.0, mm_per_master_px=2.0)
+    assert not field_plausibility(m, PQ, tol).ok
+    m["min_jacobian"] = 0.8
+    assert field_plausibility(m, PQ, tol).ok
+    m.update(p95_displacement_px=10.5, max_displacement_px=12.0)  # p95 21 mm > 20 mm
+    v = field_plausibility(m, PQ, tol)
+    assert not v.ok and v.reason.startswith("local displacement p95 21.0 mm"), v.reason
+    m.update(p95_displacement_px=5.0, max_displacement_px=31.0)  # 62 mm > 3 x 20 mm
+    v = field_plausibility(m, PQ, tol)
+    assert not v.ok and v.reason.startswith("local displacement max 62.0 mm"), v.reason
 
 
 def test_plant_mask_error_and_control_points():
@@ -110,6 +157,9 @@ def test_accurate_bspline_on_synthetic(capture):
         p,
         d,
         name="ms900",
+        # the scene's depth range (boxes 0.3-0.8 m above the soil) sets the parallax the
+        # B-spline may follow; without it the tolerance assumes d +- 0.3 m
+        depth_range_m=depth_range(capture.depth, p.plausibility),
     )
     assert r.method == "bspline"
     P, Q, Z = capture.control_points("ms900", n=200, seed=3)
@@ -165,6 +215,7 @@ def test_bspline_working_resolution(capture):
         p,
         d,
         name="ms900",
+        depth_range_m=depth_range(capture.depth, p.plausibility),
     )
     assert r.method == "bspline"
     assert r.attempts[-1].metrics["working_factor"] == 2.0

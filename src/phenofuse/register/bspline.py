@@ -138,7 +138,8 @@ def register_bspline(
     MethodOutput
         Dense transform (its ``H`` is ``H_global``); metrics ``min_jacobian``,
         ``max_jacobian``, ``fold_fraction``, ``max_displacement_px``,
-        ``mean_displacement_px``, ``final_grid_px`` (full-resolution px),
+        ``mean_displacement_px``, ``p95_displacement_px`` (master px on top of the global
+        part), ``final_grid_px`` (full-resolution px),
         ``working_factor`` (downsampling elastix ran at).
 
     Raises
@@ -207,6 +208,9 @@ def register_bspline(
         "fold_fraction": float((jac[inside] <= 0).mean()) if np.any(inside) else float("nan"),
         "max_displacement_px": float(mag[inside].max()) if np.any(inside) else float("nan"),
         "mean_displacement_px": float(mag[inside].mean()) if np.any(inside) else float("nan"),
+        "p95_displacement_px": (
+            float(np.percentile(mag[inside], 95)) if np.any(inside) else float("nan")
+        ),
         "final_grid_px": float(schedule[-1] * f),
         "working_factor": float(f),
     }

@@ -193,6 +193,7 @@ def register_slave(
     ddtm: DdtmModel | None = None,
     full_scale: float | None = None,
     master_mask: np.ndarray | None = None,
+    depth_range_m: tuple[float, float] | None = None,
 ) -> SlaveRegistration:
     """Register one slave with a chain of methods and automatic fall-back.
 
@@ -222,6 +223,11 @@ def register_slave(
         Largest DN of the slave (black-image test; None for float images).
     master_mask
         Optional mask of master pixels the B-spline metric may use.
+    depth_range_m
+        Nearest and farthest scene depth from the master (m) for the plausibility tolerance
+        (:func:`phenofuse.register.qa.deviation_tolerance`); default: percentiles of
+        ``depth`` when given, else ``distance_m`` plus or minus
+        ``params.plausibility.assumed_depth_range_m``.
 
     Returns
     -------
@@ -235,6 +241,9 @@ def register_slave(
     shape = master.shape[:2]
     pq = p.plausibility
     H_ddtm = _ddtm(slave_camera, master_camera, distance_m, ddtm)
+    if depth_range_m is None and depth is not None and np.any(np.isfinite(depth)):
+        depth_range_m = qa.depth_range(depth, pq)
+    tol = qa.deviation_tolerance(slave_camera, master_camera, distance_m, pq, depth_range_m)
     attempts: list[Attempt] = []
     try:
         qa.check_black(slave, full_scale, pq)
@@ -271,7 +280,7 @@ def register_slave(
                 fine=method == "bspline_fine",
                 master_mask=master_mask,
             )
-            verdict = qa.field_plausibility(out.metrics, pq)
+            verdict = qa.field_plausibility(out.metrics, pq, tol)
             if not verdict.ok:
                 raise RegistrationError(f"implausible: {verdict.reason}")
             return out, verdict.metrics
@@ -306,24 +315,33 @@ def register_slave(
                     ddtm,
                     full_scale,
                     master_mask,
+                    depth_range_m,
                 )
                 stand_in = sub.transform
                 attempts.append(Attempt(f"stand-in:{sub.method}", True, "", sub.seconds))
             out = register_depth(
                 slave, master_camera, slave_camera, depth, p.depth, stand_in, master, p.ecc
             )
-            # parallax is bounded: the per-pixel map may not leave the DDTM by more than the
-            # corner tolerance on most pixels
+            # parallax is bounded: on most pixels the per-pixel map may not leave the DDTM by
+            # more than the tolerance (calibration budget + parallax of the depth range)
             mx, my = out.transform.maps()
             gx, gy = Transform.homography(H_ddtm, shape).maps()
             dev = np.hypot(mx - gx, my - gy)
             med = float(np.nanmedian(dev)) if np.any(np.isfinite(dev)) else float("inf")
-            if not med <= pq.max_corner_shift_px:
-                raise RegistrationError(f"implausible: depth map departs {med:.1f} px from DDTM")
-            return out, {"median_departure_px": med}
+            med_mm = med * tol.mm_per_slave_px
+            if not med_mm <= tol.mm:
+                raise RegistrationError(
+                    f"implausible: depth map departs {med_mm:.1f} mm ({med:.1f} px) from DDTM "
+                    f"> {tol.mm:.1f} mm"
+                )
+            return out, {
+                "median_departure_px": med,
+                "median_departure_mm": med_mm,
+                "tolerance_mm": tol.mm,
+            }
         else:
             raise ValueError(f"unknown registration method {method!r}")
-        verdict = qa.homography_plausibility(out.transform.H, H_ddtm, slave_wh, pq)
+        verdict = qa.homography_plausibility(out.transform.H, H_ddtm, slave_wh, pq, tol, shape)
         if not verdict.ok:
             raise RegistrationError(f"implausible: {verdict.reason}")
         return out, verdict.metrics
@@ -397,6 +415,7 @@ def register_capture(
     ddtm: dict[str, DdtmModel] | None = None,
     kinds: dict[str, str] | None = None,
     full_scale: dict[str, float] | None = None,
+    depth_range_m: tuple[float, float] | None = None,
 ) -> RegistrationResult:
     """Register every slave of a capture onto the master and fuse (SPEC §4).
 
@@ -426,6 +445,10 @@ def register_capture(
         ``"mono"``, ``"rgb"`` or ``"thermal"`` per sensor (default from name and shape).
     full_scale
         Largest DN per sensor (black-image test, plant masks).
+    depth_range_m
+        Nearest and farthest scene depth from the master (m) for the plausibility
+        tolerances; default: percentiles of ``depth`` when given, else the canopy distance
+        plus or minus ``params.plausibility.assumed_depth_range_m``.
 
     Returns
     -------
@@ -446,6 +469,8 @@ def register_capture(
         if depth is None:
             raise ValueError("give the canopy distance (distance_m) or a depth map")
         distance_m = canopy_distance(depth, plant_mask)
+    if depth_range_m is None and depth is not None:
+        depth_range_m = qa.depth_range(depth, p.plausibility)
     strat = p.strategies[p.strategy]
     results: dict[str, SlaveRegistration] = {}
     qc: list[str] = []
@@ -467,6 +492,7 @@ def register_capture(
             (ddtm or {}).get(name),
             fs.get(name),
             None,
+            depth_range_m,
         )
         results[name] = r
         if r.flagged:

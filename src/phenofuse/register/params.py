@@ -206,12 +206,39 @@ class DepthParams(Section):
 class PlausibilityParams(Section):
     """Automatic QA of transforms and slave images (SPEC §4 validation)."""
 
-    max_corner_shift_px: float = field(
-        60.0,
-        description="Largest displacement of a slave image corner against the DDTM expectation",
-        unit="px",
+    max_deviation_mm: float = field(
+        8.0,
+        description="Calibration budget: how far a refinement may read the slave away from "
+        "the DDTM beyond the expected parallax, on the canopy at the DDTM distance (pose "
+        "calibration, platform motion between triggers; thesis DDTM 5.2 mm mean at 900 nm, "
+        "corners ~1.5x). Simulator, 5 captures x 7 slaves x 5 methods at scales 0.25/0.5/1: "
+        "accurate refinements exceed the parallax by <= 3.4 mm, failed ones (>= 10 mm "
+        "error) by >= 33 mm",
+        unit="mm",
+        ge=0,
+    )
+    parallax_factor: float = field(
+        1.0,
+        description="Share of the expected residual parallax (baseline x depth range, "
+        "between the nearest and farthest scene depth, DDTM plane included) a refinement may "
+        "add to the budget; 1 = the largest correction a global plane can physically make",
+        ge=0,
+    )
+    assumed_depth_range_m: float = field(
+        0.3,
+        description="Without a depth map the scene is assumed to lie within the DDTM distance "
+        "plus or minus this (a nominal distance off the canopy by the crop height: simulated "
+        "BBCH 32 plants at 1.34-1.61 m for the nominal 1.6 m)",
+        unit="m",
         gt=0,
     )
+    depth_range_percentiles: tuple[float, float] = field(
+        (2.0, 98.0),
+        description="Percentiles of the master depth map taken as the nearest and farthest "
+        "scene depth (robust to stereo outliers)",
+        unit="%",
+    )
+
     max_area_change: float = field(
         0.15,
         description="Largest relative change of the warped slave footprint area against DDTM",
@@ -221,10 +248,19 @@ class PlausibilityParams(Section):
         0.1, description="Smallest B-spline Jacobian determinant (<= 0 is a fold)", ge=0
     )
     max_jacobian: float = field(10.0, description="Largest B-spline Jacobian determinant", gt=1)
-    max_local_displacement_px: float = field(
-        40.0,
-        description="Largest local (B-spline) displacement on top of the global part",
-        unit="px",
+    local_factor: float = field(
+        1.0,
+        description="The 95th percentile of a B-spline's local displacement on top of the "
+        "DDTM may reach this multiple of the deviation tolerance (max_deviation_mm + "
+        "parallax). Simulator (scale 0.25, 5 captures x 6 slaves): <= 0.35 x on accurate "
+        "fields, 2.5 x on the one that failed (16 mm error)",
+        gt=0,
+    )
+    local_peak_factor: float = field(
+        3.0,
+        description="The largest local displacement of a B-spline may reach this multiple of "
+        "the deviation tolerance (isolated spikes where the metric has no texture). "
+        "Simulator: <= 1.6 x on accurate fields, 3.4 x on the failed one",
         gt=0,
     )
     black_fraction: float = field(
@@ -241,6 +277,15 @@ class PlausibilityParams(Section):
         "slaves: 0.3-0.9, Gaussian blur of 3 px: ~0.03)",
         ge=0,
     )
+
+    @model_validator(mode="after")
+    def _percentiles_ordered(self) -> PlausibilityParams:
+        lo, hi = self.depth_range_percentiles
+        if not 0 <= lo < hi <= 100:
+            raise ValueError(
+                f"depth_range_percentiles must be 0 <= low < high <= 100, got {lo, hi}"
+            )
+        return self
 
 
 class StrategyConfig(Section):

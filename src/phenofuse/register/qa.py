@@ -1,8 +1,10 @@
 """Automatic quality assessment of registrations (SPEC §4 validation).
 
 * slave image checks (black / flat, blurred) before anything is warped;
-* plausibility of each transform against the DDTM expectation (corner shifts, footprint area
-  and convexity of the warped border, B-spline Jacobian folds and local displacement);
+* plausibility of each transform against the DDTM expectation: how far it reads the slave
+  from where the DDTM does, in mm on the canopy, against a tolerance made of a calibration
+  budget and the residual parallax of the scene's depth range (:func:`deviation_tolerance`);
+  footprint area and convexity of the warped border; B-spline Jacobian folds;
 * accuracy indicators: plant-mask error (900 vs 800 nm), control-point error in mm at the
   canopy, normalised mutual information;
 * visuals for the report: checkerboard and false-colour overlay (arrays).
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from phenofuse.geometry import PinholeCamera
 from phenofuse.register.params import PlausibilityParams
 from phenofuse.register.transform import (
     BlackImageError,
@@ -35,7 +38,7 @@ class Plausibility:
     ok : bool
         True when every check passed.
     reason : str
-        Empty, or the first failed check (e.g. ``"corner_shift 85.2 px > 60"``).
+        Empty, or the first failed check (e.g. ``"deviation from DDTM 56.1 mm ..."``).
     metrics : dict[str, float]
         The measured quantities.
     """
@@ -109,10 +112,210 @@ def check_blur(
     return ratio
 
 
+@dataclass(frozen=True)
+class Tolerance:
+    """Allowed deviation of a refinement from the DDTM expectation (one slave, one capture).
+
+    The rule is physical: ``mm = max_deviation_mm + parallax_factor * parallax_mm`` on the
+    canopy at the DDTM distance, converted to pixels with each camera's focal length, so the
+    same configuration holds at any image resolution.
+
+    Attributes
+    ----------
+    mm : float
+        Allowed deviation on the canopy at the DDTM distance (mm).
+    parallax_mm : float
+        Expected residual parallax between the nearest and farthest canopy depth (mm), the
+        part of ``mm`` a global transform may legitimately correct beyond the DDTM.
+    mm_per_slave_px, mm_per_master_px : float
+        Ground sampling distance at the DDTM distance (mm / px): ``1000 z / f``.
+    """
+
+    mm: float
+    parallax_mm: float = 0.0
+    mm_per_slave_px: float = 1.0
+    mm_per_master_px: float = 1.0
+
+    @property
+    def slave_px(self) -> float:
+        """Allowed deviation in slave pixels."""
+        return self.mm / self.mm_per_slave_px
+
+    @property
+    def master_px(self) -> float:
+        """Allowed deviation in master pixels."""
+        return self.mm / self.mm_per_master_px
+
+    @classmethod
+    def from_slave_px(cls, px: float, mm_per_master_px: float = 1.0) -> Tolerance:
+        """A tolerance stated in slave pixels (uncalibrated starts, no camera geometry):
+        ``mm`` is then in units of one slave pixel."""
+        return cls(float(px), 0.0, 1.0, float(mm_per_master_px))
+
+
+def depth_range(
+    depth: np.ndarray, params: PlausibilityParams, mask: np.ndarray | None = None
+) -> tuple[float, float]:
+    """Nearest and farthest depth of the scene (m): percentiles of a master depth map.
+
+    Parameters
+    ----------
+    depth
+        H x W depth (m), NaN = no value (soil included: a global transform fits both).
+    params
+        ``depth_range_percentiles`` (robust to stereo outliers).
+    mask
+        Optional restriction of the pixels used.
+
+    Returns
+    -------
+    tuple[float, float]
+        ``(near, far)`` in m.
+
+    Raises
+    ------
+    ValueError
+        No valid depth.
+    """
+    z = np.asarray(depth, float)
+    ok = np.isfinite(z) & (z > 0)
+    if mask is not None:
+        ok &= mask
+    if not np.any(ok):
+        raise ValueError("the depth map holds no valid depth")
+    lo, hi = np.percentile(
+        z[ok][:: max(1, int(ok.sum()) // 200_000)], params.depth_range_percentiles
+    )
+    return float(lo), float(hi)
+
+
+def baseline_m(slave_camera: PinholeCamera, master_camera: PinholeCamera) -> float:
+    """Slave-master camera offset perpendicular to the master's optical axis (m)."""
+    d = np.asarray(slave_camera.C, float) - np.asarray(master_camera.C, float)
+    axis = np.asarray(master_camera.R, float)[:, 2]
+    return float(np.linalg.norm(d - (d @ axis) * axis))
+
+
+def expected_parallax_mm(
+    slave_camera: PinholeCamera,
+    master_camera: PinholeCamera,
+    distance_m: float,
+    depth_range_m: tuple[float, float],
+) -> float:
+    """Residual parallax the DDTM at ``distance_m`` leaves between the depth extremes (mm).
+
+    A point at depth ``z`` is displaced in the slave by ``f b (1/z - 1/d)`` px against the
+    DDTM plane at ``d`` (``b``: baseline perpendicular to the axis), i.e. by
+    ``b d |1/z - 1/d|`` on the canopy at ``d``. Between the nearest and farthest depth (the
+    DDTM plane included) that is ``b d (1/z_near - 1/z_far)``: the largest correction a global
+    transform can legitimately make beyond the DDTM.
+
+    Parameters
+    ----------
+    slave_camera, master_camera
+        Calibrated cameras (rig frame).
+    distance_m
+        DDTM distance from the master (m).
+    depth_range_m
+        Nearest and farthest scene depth from the master (m).
+
+    Returns
+    -------
+    float
+        Parallax range on the canopy at ``distance_m`` (mm).
+    """
+    near = min(float(depth_range_m[0]), float(distance_m))
+    far = max(float(depth_range_m[1]), float(distance_m))
+    if near <= 0:
+        raise ValueError(f"the nearest depth must be > 0 (got {near})")
+    b = baseline_m(slave_camera, master_camera)
+    return 1000.0 * b * float(distance_m) * (1.0 / near - 1.0 / far)
+
+
+def deviation_tolerance(
+    slave_camera: PinholeCamera,
+    master_camera: PinholeCamera,
+    distance_m: float,
+    params: PlausibilityParams,
+    depth_range_m: tuple[float, float] | None = None,
+) -> Tolerance:
+    """Allowed deviation of a refinement from the DDTM for one slave (physical rule).
+
+    ``mm = max_deviation_mm + parallax_factor * expected_parallax_mm`` with the depth range
+    of the scene, or ``distance_m +- assumed_depth_range_m`` when no depth is known.
+
+    Parameters
+    ----------
+    slave_camera, master_camera
+        Calibrated cameras.
+    distance_m
+        DDTM distance from the master (m).
+    params
+        Plausibility parameters.
+    depth_range_m
+        ``(near, far)`` scene depth from the master (m), e.g. :func:`depth_range` of the
+        stereo depth; None: ``distance_m -+ params.assumed_depth_range_m``.
+
+    Returns
+    -------
+    Tolerance
+        Allowed deviation in mm and its conversion to slave and master pixels.
+    """
+    d = float(distance_m)
+    if depth_range_m is None:
+        r = params.assumed_depth_range_m
+        depth_range_m = (max(0.05 * d, d - r), d + r)
+    par = expected_parallax_mm(slave_camera, master_camera, d, depth_range_m)
+    return Tolerance(
+        params.max_deviation_mm + params.parallax_factor * par,
+        par,
+        1000.0 * d / float(slave_camera.K[0, 0]),
+        1000.0 * d / float(master_camera.K[0, 0]),
+    )
+
+
+def _grid(size_wh: tuple[int, int], n: int = 9) -> np.ndarray:
+    w, h = size_wh
+    xs, ys = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    return np.column_stack([xs.ravel(), ys.ravel()])
+
+
 def _footprint(H: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     w, h = size_wh
     corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], float)
     return apply_homography(H, corners)
+
+
+def homography_deviation_px(
+    H: np.ndarray,
+    H_ddtm: np.ndarray,
+    slave_size_wh: tuple[int, int],
+    master_shape: tuple[int, int] | None = None,
+) -> float:
+    """Largest deviation of a homography from the DDTM, in slave pixels.
+
+    A 9 x 9 grid of slave pixels (corners included) is sent into the master by the DDTM and
+    back into the slave by ``H``; the distance to the start point is how far ``H`` reads the
+    slave away from where the DDTM does. Only grid points the DDTM puts inside the master
+    frame count (``master_shape``; None: all), so a slave with a wider view is judged on the
+    part that is registered.
+
+    Returns
+    -------
+    float
+        Maximum deviation (px in the slave); ``inf`` when ``H`` sends a point behind the
+        camera.
+    """
+    q = _grid(slave_size_wh)
+    p = apply_homography(H_ddtm, q)
+    if master_shape is not None:
+        h, w = master_shape
+        inside = (p[:, 0] >= 0) & (p[:, 0] <= w - 1) & (p[:, 1] >= 0) & (p[:, 1] <= h - 1)
+        if np.any(inside):
+            q, p = q[inside], p[inside]
+    back = apply_homography(np.linalg.inv(H), p)
+    d = np.linalg.norm(back - q, axis=1)
+    return float(np.max(d)) if np.all(np.isfinite(d)) else float("inf")
 
 
 def homography_plausibility(
@@ -120,29 +323,61 @@ def homography_plausibility(
     H_ddtm: np.ndarray,
     slave_size_wh: tuple[int, int],
     params: PlausibilityParams,
+    tolerance: Tolerance,
+    master_shape: tuple[int, int] | None = None,
 ) -> Plausibility:
     """Plausibility of a global slave -> master homography against the DDTM expectation.
 
-    Checks: finite, the warped slave border (its 4 corners) is a convex quadrilateral in
-    front of the camera, its corners move at most ``max_corner_shift_px`` from where the DDTM
-    puts them, and its area changes by at most ``max_area_change``.
+    Checks: finite; the warped slave border (its 4 corners) is a convex quadrilateral in
+    front of the camera; the homography reads the slave at most ``tolerance`` away from the
+    DDTM (:func:`homography_deviation_px`, compared in mm on the canopy); the footprint area
+    changes by at most ``max_area_change``.
+
+    Parameters
+    ----------
+    H, H_ddtm
+        3 x 3 slave -> master homographies under test and expected (DDTM).
+    slave_size_wh
+        Slave image (width, height) px.
+    params
+        Plausibility parameters.
+    tolerance
+        Allowed deviation (:func:`deviation_tolerance`).
+    master_shape
+        Master (H, W): only the part of the slave the DDTM puts in the master is judged.
+
+    Returns
+    -------
+    Plausibility
+        Metrics ``deviation_px`` (slave px), ``deviation_mm``, ``tolerance_mm``,
+        ``parallax_mm``, ``area_change``.
     """
-    if H is None or not np.all(np.isfinite(H)):
+    if H is None or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-12:
         return Plausibility(False, "non-finite transform")
     q = _footprint(H, slave_size_wh)
     q0 = _footprint(H_ddtm, slave_size_wh)
     if not np.all(np.isfinite(q)):
         return Plausibility(False, "slave border maps behind the camera")
-    shift = float(np.max(np.linalg.norm(q - q0, axis=1)))
+    dev = homography_deviation_px(H, H_ddtm, slave_size_wh, master_shape)
+    dev_mm = dev * tolerance.mm_per_slave_px
     area = abs(cv2.contourArea(q.astype(np.float32)))
     area0 = abs(cv2.contourArea(q0.astype(np.float32)))
     change = abs(area / area0 - 1.0) if area0 > 0 else float("inf")
-    metrics = {"corner_shift_px": shift, "area_change": change}
+    metrics = {
+        "deviation_px": dev,
+        "deviation_mm": dev_mm,
+        "tolerance_mm": tolerance.mm,
+        "parallax_mm": tolerance.parallax_mm,
+        "area_change": change,
+    }
     if not cv2.isContourConvex(q.astype(np.float32).reshape(-1, 1, 2)):
         return Plausibility(False, "warped border is not convex (folded homography)", metrics)
-    if shift > params.max_corner_shift_px:
+    if not dev_mm <= tolerance.mm:
         return Plausibility(
-            False, f"corner_shift {shift:.1f} px > {params.max_corner_shift_px:g}", metrics
+            False,
+            f"deviation from DDTM {dev_mm:.1f} mm ({dev:.1f} px) > {tolerance.mm:.1f} mm "
+            f"(parallax {tolerance.parallax_mm:.1f} mm)",
+            metrics,
         )
     if change > params.max_area_change:
         return Plausibility(
@@ -151,18 +386,47 @@ def homography_plausibility(
     return Plausibility(True, "", metrics)
 
 
-def field_plausibility(metrics: dict[str, float], params: PlausibilityParams) -> Plausibility:
-    """Plausibility of a B-spline field from its metrics (Jacobian folds, local displacement)."""
+def field_plausibility(
+    metrics: dict[str, float], params: PlausibilityParams, tolerance: Tolerance
+) -> Plausibility:
+    """Plausibility of a B-spline field from its metrics (Jacobian folds, local displacement).
+
+    The local displacement on top of the global part (the DDTM; master px, converted to mm on
+    the canopy) legitimately follows the parallax of every depth, but not much more: its 95th
+    percentile (``p95_displacement_px``) must stay within ``local_factor x tolerance`` and its
+    largest value (``max_displacement_px``, isolated spikes where the metric has no texture)
+    within ``local_peak_factor x tolerance``.
+    """
     jmin, jmax = metrics.get("min_jacobian", np.nan), metrics.get("max_jacobian", np.nan)
-    disp = metrics.get("max_displacement_px", np.nan)
-    m = {"min_jacobian": jmin, "max_jacobian": jmax, "max_displacement_px": disp}
+    peak = metrics.get("max_displacement_px", np.nan)
+    p95 = metrics.get("p95_displacement_px", peak)
+    peak_mm = peak * tolerance.mm_per_master_px
+    p95_mm = p95 * tolerance.mm_per_master_px
+    allowed = params.local_factor * tolerance.mm
+    allowed_peak = params.local_peak_factor * tolerance.mm
+    m = {
+        "min_jacobian": jmin,
+        "max_jacobian": jmax,
+        "max_displacement_px": peak,
+        "max_displacement_mm": peak_mm,
+        "p95_displacement_mm": p95_mm,
+        "tolerance_mm": allowed,
+    }
     if not np.isfinite(jmin) or jmin < params.min_jacobian:
         return Plausibility(False, f"jacobian min {jmin:.3f} < {params.min_jacobian:g} (fold)", m)
     if jmax > params.max_jacobian:
         return Plausibility(False, f"jacobian max {jmax:.2f} > {params.max_jacobian:g}", m)
-    if disp > params.max_local_displacement_px:
+    if not p95_mm <= allowed:
         return Plausibility(
-            False, f"local displacement {disp:.1f} px > {params.max_local_displacement_px:g}", m
+            False,
+            f"local displacement p95 {p95_mm:.1f} mm ({p95:.1f} px) > {allowed:.1f} mm",
+            m,
+        )
+    if not peak_mm <= allowed_peak:
+        return Plausibility(
+            False,
+            f"local displacement max {peak_mm:.1f} mm ({peak:.1f} px) > {allowed_peak:.1f} mm",
+            m,
         )
     return Plausibility(True, "", m)
 
