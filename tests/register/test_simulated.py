@@ -79,3 +79,72 @@ def test_fast_close_to_ddtm_at_canopy_distance(sim):
     fast = _errors(sim, "fast")
     ddtm = _errors(sim, "real-time")
     assert np.mean(list(fast.values())) < 1.15 * np.mean(list(ddtm.values())), (fast, ddtm)
+
+
+def _old_corner_shift_px(H, H_ddtm, slave_wh) -> float:
+    """The former rule's measure: largest master-px move of a slave corner against DDTM."""
+    from phenofuse.register.qa import _footprint
+
+    return float(
+        np.max(np.linalg.norm(_footprint(H, slave_wh) - _footprint(H_ddtm, slave_wh), axis=1))
+    )
+
+
+@pytest.mark.parametrize(
+    ("bbch", "cloudiness", "seed", "slave", "method"),
+    [
+        # thermal DFT locks on the wrong phase peak: measured 110 mm deviation (31 thermal px,
+        # 54 master px: inside the former 60-px corner tolerance), control-point error 112 mm
+        (65, 1.0, 13, "thermal", "dft"),
+        # cross-band ECC on 680 nm locks on the soil texture at quarter size: measured 46 mm
+        # deviation (19 px corner shift: passed the former rule), error 17.9 mm vs DDTM 1.2 mm
+        (32, 1.0, 11, "ms680", "ecc"),
+    ],
+)
+def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method):
+    """Quarter-size failures the former 60-px corner rule accepted are rejected now."""
+    from phenofuse.calibrate.ddtm import geometric_ddtm
+    from phenofuse.register import register_slave
+    from phenofuse.register.methods import register_dft, register_ecc
+
+    # all sensors: the capture (exposures, noise draws) depends on the rendered set
+    cap = simulate_capture(stage_bbch=bbch, cloudiness=cloudiness, resolution_scale=0.25, seed=seed)
+    cams = rig_cameras(cap.rig)
+    full = {n: c.max_dn for n, c in cap.rig.cameras.items() if c.max_dn is not None}
+    master, img = cap.images["ms800"], cap.images[slave]
+    plant, _ = nir_plant_mask(master, full["ms800"])
+    truth = cap.renders["ms800"].depth
+    d = canopy_distance(truth, plant)
+    P, Q, Z = correspondence_control_points(
+        cap.correspondence[slave], cap.corr_visible[slave], truth, plant, n=300, seed=0
+    )
+    f = cams[slave].K[0, 0]
+    # the refinement on its own: far off, and inside the former tolerance
+    H0 = geometric_ddtm(cams[slave], cams["ms800"], d)
+    out = (register_dft if method == "dft" else register_ecc)(master, img, H0)
+    e_method = float(np.nanmean(control_point_error_mm(out.transform, P, Q, Z, f)))
+    assert e_method > 10.0, e_method  # measured 112 mm (DFT), 17.9 mm (ECC)
+    assert _old_corner_shift_px(out.transform.H, H0, (img.shape[1], img.shape[0])) < 60.0
+    # the stage: the truth depth gives the depth range (soil included: the widest, most
+    # lenient parallax a stereo depth could give)
+    kind = "thermal" if slave == "thermal" else "mono"
+    p = RegistrationParams()
+    r = register_slave(
+        master,
+        img,
+        cams["ms800"],
+        cams[slave],
+        [method, "ddtm"],
+        p,
+        d,
+        truth,
+        slave,
+        kind,
+        full_scale=full.get(slave),
+    )
+    assert r.method == "ddtm"
+    assert r.attempts[0].method == method and not r.attempts[0].ok
+    assert r.attempts[0].reason.startswith("implausible: deviation from DDTM"), r.attempts[0]
+    assert r.qc.startswith(f"fallback: {method}: implausible: deviation from DDTM"), r.qc
+    e = float(np.nanmean(control_point_error_mm(r.transform, P, Q, Z, f)))
+    assert e < 0.2 * e_method, (e, e_method)
