@@ -4,7 +4,7 @@ The preset's response series: the 4-target panel 1 m below the rig, 50 exposure 
 0.05x to 2.5x the auto-exposure, each image with its ILS file; the ILS record carries a
 miscalibration factor (``truth/calibration.json``), which the fitted coefficients inherit
 (``c_1 / factor``: only the ILS calibration can tell), so the recovery is checked on
-``c_1 x factor``. Chessboards and disk distances are reduced to one view each (unused here).
+``c_1 x factor``. No chessboard is rendered and one disk distance (unused here).
 """
 
 from __future__ import annotations
@@ -27,8 +27,15 @@ MS = ("ms490", "ms550", "ms680", "ms720", "ms800", "ms900")
 def preset(tmp_path_factory):
     """The calibration preset (about 25 s at the preset's quarter resolution)."""
     root = tmp_path_factory.mktemp("calibration")
+    # ILS miscalibration sd 5 % (default 3 %): this seed's draw is then 3.1 %, well clear
+    # of the 2 % the test needs to tell a fit that inherits it from one that does not
     simulate_campaign(
-        root, preset="calibration", seed=0, chessboard_views=1, disk_distances_m=[1.0]
+        root,
+        preset="calibration",
+        seed=0,
+        chessboard_cameras=[],
+        disk_distances_m=[1.0],
+        light__ils_miscalibration_sd=0.05,
     )
     truth = json.loads((root / "truth" / "calibration.json").read_text())
     return root, truth
@@ -73,7 +80,7 @@ def test_writes_recovered_coefficients_into_rig_toml(preset, tmp_path):
     after = tomllib.loads(rig.read_text())
     assert tomllib.loads((tmp_path / "rig.toml.bak").read_text()) == before
     factor = truth["response"]["ils_miscalibration"]
-    assert abs(factor - 1) > 0.02  # the raw c_1 is off by the ILS error (4.6 % here)
+    assert abs(factor - 1) > 0.02  # the raw c_1 is off by the ILS error (3.1 % here)
     for name, cam in after["cameras"].items():
         old = before["cameras"][name]
         if name not in MS:

@@ -1,9 +1,13 @@
 """``calibrate intrinsics`` / ``calibrate stereo`` on the simulator's chessboard set.
 
 The set is the simulator's ``--preset calibration`` (quarter resolution: RGB 640 x 512,
-26-mm 10 x 7 board at 0.9-1.3 m, ±20° tilts), reduced to 8 views, one disk distance and
-3 response exposures to keep the render at ~35 s. Truth: ``truth/calibration.json``
-(the rig the images were rendered with).
+multispectral 320 x 256) with its 18 chessboard views per board: the board tilted 20-40°
+about both axes, placed in turn at the image centre, corners and edges, at three
+distances (docs/stereo.md, "Capture protocol"). To keep the render at ~30 s on 2 cores it
+renders only the stereo pair and ms800, the pair with one ray per pixel (the preset's
+default area sampling, 2 x 2 rays, is kept for ms800, whose 320 x 256 images need it),
+one disk distance and 3 response exposures. Truth: ``truth/calibration.json`` (the rig
+the images were rendered with).
 """
 
 from __future__ import annotations
@@ -39,7 +43,8 @@ def calib_set(tmp_path_factory):
         root,
         preset="calibration",
         seed=0,
-        calibration__chessboard_views=8,
+        calibration__chessboard_cameras=["rgb_left", "rgb_right", "ms800"],
+        calibration__chessboard_supersample={"ms": 2, "rgb": 1},
         calibration__disk_distances_m=[1.2],
         calibration__response_exposures=3,
     )
@@ -73,11 +78,11 @@ def test_stereo_command_recovers_focal_and_baseline(calib_set, tmp_path):
     RigConfig.model_validate(after)
     for name in ("rgb_left", "rgb_right"):
         cam, true = after["cameras"][name], truth["cameras"][name]
-        # SPEC: focal within 0.5 % (measured 0.14 % / 0.24 %)
+        # SPEC: focal within 0.5 % (measured fx +0.19 % / +0.21 % on this set)
         assert cam["fx"] == pytest.approx(true["fx"], rel=0.005)
         assert cam["fy"] == pytest.approx(true["fy"], rel=0.005)
     base = np.subtract(after["cameras"]["rgb_right"]["position_mm"], [-25.0, 70.0, 0.0])
-    # SPEC: baseline within 1 mm (measured 50.05 mm for 50 mm)
+    # SPEC: baseline within 1 mm (measured 50.09 mm for 50 mm)
     assert np.linalg.norm(base) == pytest.approx(50.0, abs=1.0)
     assert (
         after["cameras"]["rgb_left"]["position_mm"] == truth["cameras"]["rgb_left"]["position_mm"]
@@ -97,11 +102,11 @@ def test_intrinsics_command_dry_run_and_write(calib_set, tmp_path):
     print(res.output)
     assert res.exit_code == 0, res.output
     cam = tomllib.loads(rig.read_text())["cameras"]["rgb_right"]
-    # One camera alone from 8 views of a board filling the image centre only: the focal is
-    # weakly constrained (it moves by 1 % when one view is dropped) and the measured error
-    # is 0.4-1.2 % (left camera worst). The 0.5 % of the SPEC is met by the stereo
-    # calibration (both cameras and their pose together); held at 1.5 % here.
-    assert cam["fx"] == pytest.approx(truth["cameras"]["rgb_right"]["fx"], rel=0.015)
+    # SPEC: focal within 0.5 % for one camera alone (measured +0.30 % on this set, the
+    # pair's images rendered with one ray per pixel; 0.00 % with the preset's 2 x 2 area
+    # sampling)
+    assert cam["fx"] == pytest.approx(truth["cameras"]["rgb_right"]["fx"], rel=0.005)
+    assert cam["fy"] == pytest.approx(truth["cameras"]["rgb_right"]["fy"], rel=0.005)
     assert cam["hfov_deg"] == pytest.approx(
         np.degrees(2 * np.arctan(cam["width"] / 2 / cam["fx"])), rel=1e-9
     )
@@ -110,13 +115,35 @@ def test_intrinsics_command_dry_run_and_write(calib_set, tmp_path):
     assert not run.rejected
 
 
+@pytest.mark.parametrize(
+    ("camera", "square_mm"),
+    # measured fx / fy error: rgb_left +0.35 / +0.29 %, ms800 -0.08 / -0.01 %
+    [("rgb_left", 26.0), ("ms800", 24.0)],
+)
+def test_single_camera_focal_within_half_percent(calib_set, tmp_path, camera, square_mm):
+    root, truth = calib_set
+    rig = _rig_copy(root, tmp_path)
+    boards = root / "calibration" / "chessboard"
+    run = intrinsics_files([boards], camera, rig, square_mm=square_mm, write=False)
+    true = truth["cameras"][camera]
+    res = run.result
+    print(camera, res.K, res.dropped, res.mean_error_px)
+    assert len(res.used) + len(res.dropped) == 18 and not res.rejected
+    # SPEC / issue #4: focal within 0.5 % of the simulator's intrinsics
+    assert res.K[0, 0] == pytest.approx(true["fx"], rel=0.005)
+    assert res.K[1, 1] == pytest.approx(true["fy"], rel=0.005)
+    # principal point: measured within 1.1 px (ms800: 0.3 px of 320 x 256)
+    assert abs(res.K[0, 2] - true["cx"]) < 3.0 and abs(res.K[1, 2] - true["cy"]) < 3.0
+    assert res.mean_error_px < 0.3
+
+
 def test_bad_inputs_give_typed_errors(calib_set, tmp_path):
     root, _ = calib_set
     rig = _rig_copy(root, tmp_path)
     boards = root / "calibration" / "chessboard"
     left = resolve_images([boards], "rgb_left")
     right = resolve_images([boards], "rgb_right")
-    assert len(left) == len(right) == 8 and all(p.stem.endswith("_rgb_left") for p in left)
+    assert len(left) == len(right) == 18 and all(p.stem.endswith("_rgb_left") for p in left)
     # one image missing
     with pytest.raises(CalibrationError) as exc:
         pair_images(left, right[1:], "rgb_left", "rgb_right")

@@ -11,9 +11,15 @@ from phenofuse.calibrate.intrinsics import (
     calibrate_intrinsics,
     calibrate_stereo,
     camera_fields,
+    refine_corners,
     right_pose_in_rig,
 )
-from phenofuse.calibrate.targets import ChessboardTarget, DiskTarget, render_target
+from phenofuse.calibrate.targets import (
+    ChessboardTarget,
+    DiskTarget,
+    find_chessboard_corners,
+    render_target,
+)
 from phenofuse.config import CameraConfig
 from phenofuse.geometry import PinholeCamera, relative_pose, rotation_matrix
 
@@ -187,3 +193,81 @@ def test_too_few_images_raise_typed_error():
         calibrate_intrinsics(blank, ["a", "b"], board)
     assert exc.value.reason == "count_mismatch"
     assert camera_fields(np.eye(3), np.zeros(4), (320, 240))["distortion"] == [0.0] * 5
+
+
+def test_refined_corners_are_closer_to_the_truth():
+    """Small (320 x 256), strongly tilted boards with area-sampled pixels (rendered 4 x 4
+    finer, then averaged): corners refined by :func:`refine_corners` lie closer to the
+    true projections than ``findChessboardCornersSB``'s (measured RMS 0.05 vs 0.11 px) and
+    the focal comes out within 0.2 % (measured -0.09 %)."""
+    big = _camera("ms", 1280, 1024, 4 * 455.0, (0, 0, 0, 0, 0))
+    board = ChessboardTarget(10, 7, 24.0)
+    picture, origin = board.image(8.0)
+    rays = big.rays(big.pixel_grid())
+    size = (board.squares_x * 0.024, board.squares_y * 0.024)
+    poses = [
+        (0.45, (30, 35, 10), (0.03, 0.02)),
+        (0.50, (-35, 25, -8), (-0.04, 0.03)),
+        (0.55, (25, -38, 5), (0.05, -0.03)),
+        (0.45, (-28, -30, 12), (-0.03, -0.02)),
+        (0.60, (38, 22, -12), (0.06, 0.04)),
+        (0.60, (-22, 36, 3), (-0.06, -0.04)),
+        (0.50, (33, -26, -4), (0.0, 0.04)),
+        (0.55, (-36, -24, 9), (0.04, 0.0)),
+    ]
+    obj = board.object_points()
+    sb, refined, dev = [], [], {"sb": [], "refined": []}
+    for i, (d, ang, off) in enumerate(poses):
+        R, t = _pose(size, d, ang, off)
+        img = render_target(big, picture, origin, 8.0, R, t, 0.5, rays)
+        img = cv2.resize(img, (320, 256), interpolation=cv2.INTER_AREA)
+        img = img + np.random.default_rng(i).normal(0, 0.01, img.shape).astype(np.float32)
+        grey = np.clip(img * 255, 0, 255).astype(np.uint8)
+        c = find_chessboard_corners(grey, board)
+        assert c is not None
+        r = refine_corners(grey, c, board.pattern_size)
+        true = (big.project(obj.astype(float) @ R.T + t, distort=False) + 0.5) / 4 - 0.5
+        if np.linalg.norm(c[0] - true[0]) > np.linalg.norm(c[0] - true[-1]):
+            true = true[::-1]
+        sb.append(c)
+        refined.append(r)
+        dev["sb"].append(np.linalg.norm(c - true, axis=1))
+        dev["refined"].append(np.linalg.norm(r - true, axis=1))
+    rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in dev.items()}
+    _, K, _, _, _ = cv2.calibrateCamera(
+        [obj.reshape(-1, 1, 3)] * len(poses),
+        [p.reshape(-1, 1, 2) for p in refined],
+        (320, 256),
+        None,
+        None,
+        flags=cv2.CALIB_FIX_K3,
+    )
+    print(rms, K[0, 0] / 455.0 - 1)
+    assert rms["refined"] < 0.8 * rms["sb"]
+    assert K[0, 0] == pytest.approx(455.0, rel=0.002)  # 4 x 4 pixels averaged: f / 4
+
+
+def test_second_pass_drops_an_inconsistent_view():
+    """A frame shot through another lens (k1 = -0.4, its corners off a homography by up to
+    a few px) among good views: dropped by the robust pass, named with its error, and the
+    focal stays within 0.5 % (measured +0.17 %; -2.1 % with the frame kept)."""
+    cam = _camera("ms800", 640, 512, 909.0, (0, 0, 0, 0, 0))
+    other = _camera("ms800", 640, 512, 909.0, (-0.4, 0.0, 0, 0, 0))
+    board = ChessboardTarget(10, 7, 24.0)
+    picture, origin = board.image(PX_PER_MM)
+    picture = cv2.GaussianBlur(picture, (0, 0), 1.0)
+    size = (board.squares_x * 0.024, board.squares_y * 0.024)
+    images, names = [], []
+    for i, (d, ang, off) in enumerate(POSES):
+        R, t = _pose(size, d, ang, off)
+        images.append(_shoot(cam, picture, origin, R, t, i))
+        names.append(f"view_{i:02d}")
+    R, t = _pose(size, 0.8, (20, -25, 5), (0.06, 0.05))
+    images.append(_shoot(other, picture, origin, R, t, 99))
+    names.append("other_lens")
+    res = calibrate_intrinsics(images, names, board)
+    print(res.dropped, res.K[0, 0])
+    assert list(res.dropped) == ["other_lens"] and "other_lens" not in res.used
+    assert res.K[0, 0] == pytest.approx(909.0, rel=0.005)
+    one = calibrate_intrinsics(images, names, board, max_view_error_ratio=None)
+    assert not one.dropped and "other_lens" in one.used

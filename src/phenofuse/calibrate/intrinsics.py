@@ -58,6 +58,9 @@ class IntrinsicsResult:
         Images used; images where the target was not found.
     rvecs, tvecs : list of numpy.ndarray
         Target pose in each used image (Rodrigues vector, m).
+    dropped : dict
+        Image name -> its RMS reprojection error (px) in the first pass, for the images
+        the robust second pass left out (target found, but inconsistent with the rest).
     """
 
     K: np.ndarray
@@ -70,6 +73,7 @@ class IntrinsicsResult:
     rejected: list[str]
     rvecs: list[np.ndarray] = field(repr=False, default_factory=list)
     tvecs: list[np.ndarray] = field(repr=False, default_factory=list)
+    dropped: dict[str, float] = field(default_factory=dict)
 
     def camera_fields(self) -> dict:
         """``[cameras.NAME]`` keys: width, height, fx, fy, cx, cy, distortion."""
@@ -133,8 +137,71 @@ def right_pose_in_rig(
     return right_R, right_C
 
 
+def _grey(image: np.ndarray) -> np.ndarray:
+    """float32 grey image (RGB averaged by luminance), full bit depth kept."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        return cv2.cvtColor(img[..., :3].astype(np.float32), cv2.COLOR_RGB2GRAY)
+    return img.astype(np.float32)
+
+
+def refine_corners(
+    image: np.ndarray,
+    corners: np.ndarray,
+    pattern_size: tuple[int, int],
+    window_frac: float = 0.4,
+) -> np.ndarray:
+    """Refine chessboard corners with ``cv2.cornerSubPix`` (saddle point of the gradients).
+
+    Each corner's search window has a half-size of ``window_frac`` times the distance to
+    its nearest grid neighbour (px, at least 2 px), so the window holds the four squares
+    meeting at the corner and no other corner, however the board is foreshortened. On
+    area-sampled renders this removes the bias of ``cv2.findChessboardCornersSB`` (its
+    corners err systematically with the perspective, which moves the focal length by
+    0.4-0.9 % on 320 x 256 images; see docs/stereo.md).
+
+    Parameters
+    ----------
+    image
+        Grey or RGB image, any dtype.
+    corners
+        (N, 2) corners ordered row by row (``pattern_size`` = corners per row, per column).
+    pattern_size
+        (columns, rows) of inner corners.
+    window_frac
+        Half-window as a fraction of the nearest-neighbour spacing.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, 2) float32 refined corners.
+    """
+    cols, rows = pattern_size
+    pts = np.asarray(corners, np.float32).reshape(rows, cols, 2)
+    near = np.full((rows, cols), np.inf)
+    dx = np.linalg.norm(np.diff(pts, axis=1), axis=2)  # (rows, cols - 1)
+    dy = np.linalg.norm(np.diff(pts, axis=0), axis=2)  # (rows - 1, cols)
+    near[:, :-1] = np.minimum(near[:, :-1], dx)
+    near[:, 1:] = np.minimum(near[:, 1:], dx)
+    near[:-1, :] = np.minimum(near[:-1, :], dy)
+    near[1:, :] = np.minimum(near[1:, :], dy)
+    half = np.maximum(2, np.floor(window_frac * near)).astype(int).ravel()
+    grey = _grey(image)
+    flat = pts.reshape(-1, 2).copy()
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    for w in np.unique(half):
+        sel = np.flatnonzero(half == w)
+        sub = flat[sel].reshape(-1, 1, 2).copy()
+        flat[sel] = cv2.cornerSubPix(grey, sub, (int(w), int(w)), (-1, -1), criteria).reshape(-1, 2)
+    return flat
+
+
 def _detect_all(
-    images: Sequence[np.ndarray], names: Sequence[str], target: Target, polarity: str
+    images: Sequence[np.ndarray],
+    names: Sequence[str],
+    target: Target,
+    polarity: str,
+    window_frac: float | None = 0.4,
 ) -> tuple[dict[str, np.ndarray], list[str], tuple[int, int]]:
     if len(images) != len(names):
         raise CalibrationError("count_mismatch", f"{len(images)} images but {len(names)} names")
@@ -152,8 +219,10 @@ def _detect_all(
         pts = detect_target(img, target, polarity)
         if pts is None:
             rejected.append(name)
-        else:
-            found[name] = pts
+            continue
+        if isinstance(target, ChessboardTarget) and window_frac:
+            pts = refine_corners(img, pts, target.pattern_size, window_frac)
+        found[name] = pts
     return found, rejected, size or (0, 0)
 
 
@@ -174,6 +243,10 @@ def _per_view_errors(obj, img, rvecs, tvecs, K, dist) -> list[np.ndarray]:
     return out
 
 
+def _view_rms(errs: list[np.ndarray]) -> np.ndarray:
+    return np.array([float(np.sqrt(np.mean(e**2))) for e in errs])
+
+
 def calibrate_intrinsics(
     images: Sequence[np.ndarray],
     names: Sequence[str],
@@ -182,8 +255,15 @@ def calibrate_intrinsics(
     fix_k3: bool = True,
     tangential: bool = True,
     min_images: int = 3,
+    window_frac: float | None = 0.4,
+    max_view_error_ratio: float | None = 2.5,
 ) -> IntrinsicsResult:
     """Intrinsics and distortion of one camera from images of a planar target.
+
+    Zhang's method (``cv2.calibrateCamera``) on chessboard corners refined by
+    :func:`refine_corners`, or on disk centroids. A robust second pass drops the images
+    whose RMS reprojection error exceeds ``max_view_error_ratio`` times the median image's
+    (a blurred or moved frame, a misdetected corner) and calibrates again on the rest.
 
     Parameters
     ----------
@@ -201,7 +281,12 @@ def calibrate_intrinsics(
     tangential
         Estimate the tangential coefficients p1, p2.
     min_images
-        Fewest images with a detected target.
+        Fewest images with a detected target (also the fewest the second pass keeps).
+    window_frac
+        Chessboard only: :func:`refine_corners` half-window as a fraction of the corner
+        spacing; None keeps the detector's corners.
+    max_view_error_ratio
+        Second-pass threshold (ratio to the median image RMS error); None: one pass.
 
     Returns
     -------
@@ -212,20 +297,29 @@ def calibrate_intrinsics(
     CalibrationError
         ``too_few_images``, ``count_mismatch`` or ``size_mismatch``.
     """
-    found, rejected, size = _detect_all(images, names, target, polarity)
+    found, rejected, size = _detect_all(images, names, target, polarity, window_frac)
     if len(found) < min_images:
         raise CalibrationError(
             "too_few_images",
             f"target found in {len(found)} images, {min_images} needed "
             f"(rejected: {', '.join(rejected) or 'none'})",
         )
+    flags = _flags(fix_k3, tangential)
     used = list(found)
-    obj = [target.object_points().reshape(-1, 1, 3) for _ in used]
-    img = [found[n].reshape(-1, 1, 2) for n in used]
-    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-        obj, img, size, None, None, flags=_flags(fix_k3, tangential)
-    )
-    errs = _per_view_errors(obj, img, rvecs, tvecs, K, dist)
+    dropped: dict[str, float] = {}
+    for second in (False, True):
+        obj = [target.object_points().reshape(-1, 1, 3) for _ in used]
+        img = [found[n].reshape(-1, 1, 2) for n in used]
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, size, None, None, flags=flags)
+        errs = _per_view_errors(obj, img, rvecs, tvecs, K, dist)
+        if second or not max_view_error_ratio:
+            break
+        view = _view_rms(errs)
+        bad = view > max_view_error_ratio * float(np.median(view))
+        if not bad.any() or len(used) - int(bad.sum()) < min_images:
+            break
+        dropped = {n: float(e) for n, e, b in zip(used, view, bad, strict=True) if b}
+        used = [n for n, b in zip(used, bad, strict=True) if not b]
     return IntrinsicsResult(
         K=K,
         dist=dist.ravel(),
@@ -237,6 +331,7 @@ def calibrate_intrinsics(
         rejected=rejected,
         rvecs=[np.asarray(r).ravel() for r in rvecs],
         tvecs=[np.asarray(t).ravel() for t in tvecs],
+        dropped=dropped,
     )
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -29,10 +30,11 @@ from phenofuse.config import RigConfig
 from phenofuse.geometry import PinholeCamera, rotation_matrix
 from phenofuse.simulate import targets as tg
 from phenofuse.simulate.capture import band_irradiance, digitise, render_rig, scene_extent
-from phenofuse.simulate.light import light_at
-from phenofuse.simulate.params import SimulationParams
+from phenofuse.simulate.light import Light, light_at
+from phenofuse.simulate.params import SensorParams, SimulationParams
 from phenofuse.simulate.render import ThermalInputs
 from phenofuse.simulate.rig import thesis_rig_dict
+from phenofuse.simulate.scene import Scene
 
 
 def _project(
@@ -41,6 +43,185 @@ def _project(
     local = np.column_stack([pts_plane_mm / 1000.0, np.zeros(len(pts_plane_mm))])
     X = local @ R.T + c
     return np.round(cam.project(X, distort=distort), 3).tolist()
+
+
+#: image positions (x, y in [-1, 1], fractions of the room left around the board) a
+#: careful operator covers: centre, the four corners, the four edge middles
+_AIMS = [(0, 0), (-1, -1), (1, 1), (1, -1), (-1, 1), (0, -1), (0, 1), (-1, 0), (1, 0)]
+
+
+def _board_outline_mm(nx: int, ny: int, sq: float) -> np.ndarray:
+    """Corners (4, 2) of the printed chessboard, white border included (plane mm, origin =
+    first inner corner, :func:`~phenofuse.simulate.targets.chessboard_texture`)."""
+    x0, y0, x1, y1 = -2 * sq, -2 * sq, (nx + 1) * sq, (ny + 1) * sq
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+
+
+def _inside(
+    cams: list[PinholeCamera], outline_m: np.ndarray, R: np.ndarray, centre: np.ndarray, m: float
+) -> bool:
+    X = outline_m @ R.T + centre
+    for cam in cams:
+        uv = cam.project(X, distort=False)
+        mx, my = m * cam.width, m * cam.height
+        if not (
+            np.all(np.isfinite(uv))
+            and uv[:, 0].min() >= mx
+            and uv[:, 0].max() <= cam.width - 1 - mx
+            and uv[:, 1].min() >= my
+            and uv[:, 1].max() <= cam.height - 1 - my
+        ):
+            return False
+    return True
+
+
+def _aim(cam: PinholeCamera, x: float, y: float, dist: float) -> np.ndarray:
+    """Rig point at depth ``dist`` (m) on the camera's ray of normalised coordinates x, y."""
+    return cam.C + cam.R @ np.array([x * dist, y * dist, dist])
+
+
+def board_poses(
+    cams: list[PinholeCamera],
+    outline_mm: np.ndarray,
+    n_views: int,
+    distances_m: list[float],
+    tilt_deg: list[float],
+    margin: float,
+    rng: np.random.Generator,
+) -> list[tuple[tuple[float, float, float], np.ndarray]]:
+    """Board poses of a good calibration set, as a careful operator shoots it.
+
+    View ``k`` aims at one of nine image positions (centre, corners, edge middles, in
+    turn), at one of the distances (each position visits several), with the board tilted
+    by ``U(tilt_deg)`` about both the x and the y axis (signs alternating so that every
+    quadrant of tilt directions is covered) and up to ±15° about z. The board centre is
+    then pushed as far towards the aimed position as the ``cams`` (all the cameras that
+    shoot the view) allow with the whole printed board ``margin`` (fraction of the image
+    size) inside every image; a board too large for its distance is moved back by 5 %
+    steps.
+
+    Parameters
+    ----------
+    cams
+        Cameras that see every view (rig frame); the first one aims.
+    outline_mm
+        (4, 2) corners of the printed board in its plane (mm, plane origin).
+    n_views
+        Number of views.
+    distances_m
+        Board-centre distances (m) the views cycle through (jittered ±3 %).
+    tilt_deg
+        ``[min, max]`` tilt magnitude about the x and about the y axis (deg).
+    margin
+        Free border kept in every image (fraction of width / height).
+    rng
+        Random draws (tilt magnitudes, z rotation, distance jitter).
+
+    Returns
+    -------
+    list of (rotation_deg, centre)
+        ``rotation_deg`` (x, y, z) of :func:`phenofuse.geometry.rotation_matrix` and the
+        rig-frame position (m) of the outline's centre.
+    """
+    ref = cams[0]
+    tx = (ref.width / 2) / ref.K[0, 0]
+    ty = (ref.height / 2) / ref.K[1, 1]
+    mid = outline_mm.mean(0)
+    local = np.column_stack([(outline_mm - mid) / 1000.0, np.zeros(len(outline_mm))])
+    out = []
+    for k in range(n_views):
+        ax, ay = _AIMS[k % len(_AIMS)]
+        d = distances_m[(k + k // len(_AIMS)) % len(distances_m)] * rng.uniform(0.97, 1.03)
+        sx = 1.0 if k % 2 == 0 else -1.0
+        sy = 1.0 if (k // 2) % 2 == 0 else -1.0
+        rot = (
+            sx * float(rng.uniform(*tilt_deg)),
+            sy * float(rng.uniform(*tilt_deg)),
+            float(rng.uniform(-15, 15)),
+        )
+        R = rotation_matrix(rot)
+
+        def fits(s: float, dist: float, ax=ax, ay=ay, R=R) -> bool:
+            return _inside(cams, local, R, _aim(ref, ax * s * tx, ay * s * ty, dist), margin)
+
+        for _ in range(60):  # a board too large for its distance moves back by 5 % steps
+            if fits(0.0, d):
+                break
+            d *= 1.05
+        lo, hi = 0.0, 1.0
+        if fits(hi, d):
+            lo = hi
+        for _ in range(20):
+            mid_s = 0.5 * (lo + hi)
+            if fits(mid_s, d):
+                lo = mid_s
+            else:
+                hi = mid_s
+        out.append((rot, _aim(ref, ax * lo * tx, ay * lo * ty, d)))
+    return out
+
+
+def _supersampled_rig(rig_dict: dict, k: int) -> RigConfig:
+    """The rig with every camera's pixel split into k x k sub-pixels (same optics)."""
+    cams = {}
+    for n, c in rig_dict["cameras"].items():
+        c = {key: v for key, v in c.items() if key not in ("hfov_deg", "vfov_deg")}
+        c.update(
+            width=c["width"] * k,
+            height=c["height"] * k,
+            fx=c["fx"] * k,
+            fy=c["fy"] * k,
+            cx=(c["cx"] + 0.5) * k - 0.5,
+            cy=(c["cy"] + 0.5) * k - 0.5,
+        )
+        cams[n] = c
+    return RigConfig.model_validate({**rig_dict, "cameras": cams})
+
+
+def _area_sampled(
+    rig: RigConfig,
+    hi: RigConfig | None,
+    scene: Scene,
+    light: Light,
+    p: SimulationParams,
+    th: ThermalInputs,
+    rng: np.random.Generator,
+    sensors: list[str],
+) -> dict[str, np.ndarray]:
+    """DN images whose pixels integrate the scene over their area.
+
+    The renderer casts one ray per pixel centre (point sampling: a chessboard edge is a
+    staircase and corner detectors are biased by it). Here each pixel is the mean of k x k
+    rays (box filter over the pixel, as a sensor integrates), then the sensor model
+    (exposure, shot and read noise, quantisation) is applied at the native resolution.
+    ``hi`` is :func:`_supersampled_rig` of ``rig`` (None: one ray per pixel).
+    """
+    if hi is None:
+        cap = render_rig(
+            rig,
+            scene,
+            light,
+            p.sensor,
+            p.light,
+            th,
+            0.0,
+            rng,
+            sensors=sensors,
+            correspondence=False,
+        )
+        return {n: cap.images[n] for n in sensors}
+    quiet = SensorParams.model_validate({**p.sensor.model_dump(), "noise": False})
+    cap = render_rig(
+        hi, scene, light, quiet, p.light, th, 0.0, rng, sensors=sensors, correspondence=False
+    )
+    out = {}
+    for n in sensors:
+        cfg = rig.cameras[n]
+        refl = cap.renders[n].reflectance
+        low = cv2.resize(refl, (cfg.width, cfg.height), interpolation=cv2.INTER_AREA)
+        low = low.reshape(cfg.height, cfg.width, refl.shape[2])
+        out[n], _ = digitise(low, cap.e_band[n], cap.exposures[n], cfg, p.sensor, rng)
+    return out
 
 
 def write_calibration_set(out: Path, p: SimulationParams) -> Path:
@@ -61,30 +242,40 @@ def write_calibration_set(out: Path, p: SimulationParams) -> Path:
     index, truth = [], {"chessboard": [], "disks": []}
     sensors_vis = [n for n, cfg in rig.cameras.items() if cfg.kind != "thermal"]
 
-    # chessboards: one board per kind (ms 24 mm, rgb 26 mm), views shared by the cameras
-    for kind, cams_kind in (
-        ("ms", [n for n in sensors_vis if rig.cameras[n].kind == "mono"]),
-        ("rgb", [n for n in sensors_vis if rig.cameras[n].kind == "rgb"]),
-    ):
+    # chessboards: one board per kind (ms 24 mm, rgb 26 mm). The stereo pair shoots shared
+    # views (both cameras see each pose); each multispectral camera is calibrated alone, on
+    # views placed in its own image. Poses do not depend on which cameras render.
+    hi_rigs = {
+        kind: _supersampled_rig(rig_dict, k) if k > 1 else None
+        for kind, k in cal.chessboard_supersample.items()
+    }
+    keep = set(sensors_vis if cal.chessboard_cameras is None else cal.chessboard_cameras)
+    groups = [("ms", [n]) for n in sensors_vis if rig.cameras[n].kind == "mono"] + [
+        ("rgb", [n for n in sensors_vis if rig.cameras[n].kind == "rgb"])
+    ]
+    for g_i, (kind, group) in enumerate(groups):
         sq = cal.chessboard_square_mm[kind]
         tex, names, rhos = tg.chessboard_texture(5, tuple(cal.chessboard_inner), sq)
         nx, ny = cal.chessboard_inner
         obj = np.array([(i * sq, j * sq) for j in range(ny) for i in range(nx)], float)
         centre_mm = np.array([(nx - 1) * sq / 2, (ny - 1) * sq / 2])
-        for v in range(cal.chessboard_views):
-            rot = (
-                float(rng.uniform(-20, 20)),
-                float(rng.uniform(-20, 20)),
-                float(rng.uniform(-10, 10)),
-            )
+        poses = board_poses(
+            [cams[n] for n in group],
+            _board_outline_mm(nx, ny, sq),
+            cal.chessboard_views,
+            cal.chessboard_distances_m[kind],
+            cal.chessboard_tilt_deg,
+            cal.chessboard_margin,
+            np.random.default_rng([p.seed, 78, g_i]),
+        )
+        shoot = [n for n in group if n in keep]
+        if not shoot:
+            continue
+        for v, (rot, aim) in enumerate(poses):
             R = rotation_matrix(rot)
-            dist = float(rng.uniform(0.9, 1.3))
-            off = np.array([rng.uniform(-0.06, 0.06), rng.uniform(-0.04, 0.06)]) + (
-                np.array([0, 0.07]) if kind == "rgb" else 0
-            )
+            dist = float(aim[2])
             # put the board centre (not the first corner) at the chosen point
-            shift = R @ np.array([centre_mm[0] / 1000, centre_mm[1] / 1000, 0.0])
-            centre = np.array([off[0], off[1], dist]) - shift
+            centre = aim - R @ np.array([centre_mm[0] / 1000, centre_mm[1] / 1000, 0.0])
             scene = tg.scene_with_target(
                 tex,
                 names,
@@ -96,30 +287,29 @@ def write_calibration_set(out: Path, p: SimulationParams) -> Path:
                 rot,
                 seed=p.seed + v,
             )
-            cap = render_rig(
+            images = _area_sampled(
                 rig,
+                hi_rigs.get(kind),
                 scene,
                 light,
-                p.sensor,
-                p.light,
+                p,
                 th,
-                0.0,
-                rng,
-                sensors=cams_kind,
-                correspondence=False,
+                np.random.default_rng([p.seed, 79, g_i, v]),
+                shoot,
             )
             rec = {
                 "set": kind,
                 "view": v,
                 "square_mm": sq,
-                "rotation_deg": rot,
+                "rotation_deg": list(rot),
                 "origin_m": centre.tolist(),
+                "distance_m": dist,
                 "object_points_mm": obj.tolist(),
                 "image_points": {},
             }
-            for n in cams_kind:
+            for n in shoot:
                 rel = f"calibration/chessboard/{kind}_view_{v:02d}_{n}.tif"
-                _write_image(out / rel, cap.images[n])
+                _write_image(out / rel, images[n])
                 index.append(
                     {
                         "set": f"chessboard_{kind}",

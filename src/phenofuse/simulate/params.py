@@ -195,7 +195,39 @@ class CalibrationParams(Section):
         default_factory=lambda: {"ms": 24.0, "rgb": 26.0},
         description="Square side of the multispectral and stereo boards (thesis)",
     )
-    chessboard_views: int = field(12, description="Chessboard images per camera", ge=1)
+    chessboard_views: int = field(
+        18,
+        description="Chessboard images per board (views cycle through the image centre, "
+        "corners and edges at each distance)",
+        ge=1,
+    )
+    chessboard_distances_m: dict[str, list[float]] = Field(
+        default_factory=lambda: {"ms": [0.5, 0.7, 0.95], "rgb": [0.55, 0.8, 1.1]},
+        description="Board-centre distances (m) of the multispectral and stereo views "
+        "(near: the board fills most of the image; far: it fits in a corner)",
+    )
+    chessboard_tilt_deg: list[float] = Field(
+        default_factory=lambda: [20.0, 40.0],
+        description="Range of the board tilt about the x and about the y axis (deg)",
+    )
+    chessboard_margin: float = field(
+        0.03,
+        description="Free border around the printed board in every image (fraction of the "
+        "image size)",
+        ge=0,
+        lt=0.5,
+    )
+    chessboard_supersample: dict[str, int] = Field(
+        default_factory=lambda: {"ms": 2, "rgb": 2},
+        description="Rays per pixel side of the multispectral and stereo chessboard views: "
+        "each pixel averages k x k rays (area sampling, as a sensor integrates) before the "
+        "sensor model; 1 = one ray per pixel centre",
+    )
+    chessboard_cameras: list[str] | None = Field(
+        default=None,
+        description="Cameras rendering the chessboards (None: every RGB and multispectral "
+        "camera); the board poses do not depend on it",
+    )
     disk_distances_m: list[float] = Field(
         default_factory=lambda: [round(1.0 + 0.05 * i, 2) for i in range(25)],
         description="Distances of the heated-disk target (1.0-2.2 m every 0.05 m)",
