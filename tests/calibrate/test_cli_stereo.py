@@ -129,6 +129,9 @@ def test_single_camera_focal_within_half_percent(calib_set, tmp_path, camera, sq
     res = run.result
     print(camera, res.K, res.dropped, res.mean_error_px)
     assert len(res.used) + len(res.dropped) == 18 and not res.rejected
+    # the second pass is reported (ms800: one view of 18 dropped on this set)
+    assert all(n in " ".join(run.notes) for n in res.dropped)
+    assert bool(run.notes) == bool(res.dropped)
     # SPEC / issue #4: focal within 0.5 % of the simulator's intrinsics
     assert res.K[0, 0] == pytest.approx(true["fx"], rel=0.005)
     assert res.K[1, 1] == pytest.approx(true["fy"], rel=0.005)

@@ -2,7 +2,8 @@
 
 Both commands read target images (chessboard or heated-disk plate), calibrate with
 :mod:`phenofuse.calibrate.intrinsics`, print the mean reprojection error per camera and
-per image and name the rejected images, and write the result into ``rig.toml``:
+per image and name the rejected images (``intrinsics`` also those its robust second pass
+dropped), and write the result into ``rig.toml``:
 
 * ``intrinsics``: ``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy``, ``distortion`` of
   ``[cameras.NAME]`` (and ``hfov_deg`` / ``vfov_deg`` when the file gives them, recomputed
@@ -314,6 +315,12 @@ def intrinsics_files(
         errors={camera: {"mean_px": res.mean_error_px, "per_image_px": res.per_image_error_px}},
         rejected=list(res.rejected),
         result=res,
+        notes=[
+            f"dropped by the second pass (reprojection error > 2.5 x the median image's): "
+            f"{', '.join(f'{n} ({e:.3f} px)' for n, e in res.dropped.items())}"
+        ]
+        if res.dropped
+        else [],
     )
     if write:
         run.backup = write_rig_toml(rig_path, new)
