@@ -191,14 +191,14 @@ def run(
 
 ModelOpt = Annotated[
     Path | None,
-    typer.Option("--model", help="ONNX model (YOLOv5/v8/11 export) [default: [ears] model_path]"),
+    typer.Option("--model", help="ONNX model (YOLOv5/v8/11 export) [default: the bundled model]"),
 ]
 
 
 def _ear_detector(model: Path | None, tiling: str):
     from phenofuse.ears import EarModelError, EarParams, make_detector
 
-    params = EarParams(model_path=str(model) if model else None, tiling=tiling)
+    params = EarParams(tiling=tiling, **({"model_path": str(model)} if model else {}))
     try:
         return params, make_detector(params)
     except EarModelError as exc:
@@ -248,6 +248,7 @@ def _register_stage_commands() -> None:
     from phenofuse.calibrate.cli_ddtm import ddtm
     from phenofuse.calibrate.cli_response import response
     from phenofuse.calibrate.cli_stereo import intrinsics, stereo
+    from phenofuse.ears.train.cli import simdata, train
     from phenofuse.report.cli import report
     from phenofuse.simulate.cli import simulate
 
@@ -257,6 +258,8 @@ def _register_stage_commands() -> None:
     calibrate_app.command("response")(response)
     calibrate_app.command("intrinsics")(intrinsics)
     calibrate_app.command("stereo")(stereo)
+    ears_app.command("simdata")(simdata)
+    ears_app.command("train")(train)
 
 
 _register_stage_commands()

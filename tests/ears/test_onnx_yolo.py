@@ -43,7 +43,7 @@ def v5_output(rows: np.ndarray, n_anchor: int = 300) -> np.ndarray:
 def test_registry_and_missing_model():
     assert "yolo_onnx" in available_detectors()
     with pytest.raises(EarModelError, match="no ear model configured"):
-        make_detector(EarParams())
+        make_detector(EarParams(model_path="none"))
     with pytest.raises(EarModelError, match="unknown ear detector adapter"):
         make_detector(EarParams(adapter="nope", model_path="x.onnx"))
 

@@ -35,6 +35,7 @@ __all__ = [
     "fixed_pixel_positions",
     "mask_pixel_metrics",
     "match_boxes",
+    "match_with_ignore",
     "pixel_scores",
     "point_pixel_metrics",
 ]
@@ -145,6 +146,46 @@ def match_boxes(pred: np.ndarray, truth: np.ndarray, iou_threshold: float = 0.5)
             out[i] = j
     tp = int((out >= 0).sum())
     return Match(tp, len(pred) - tp, len(truth) - tp, out)
+
+
+def match_with_ignore(
+    pred: np.ndarray, truth: np.ndarray, ignore: np.ndarray, iou_threshold: float = 0.5
+) -> tuple[int, int, int]:
+    """TP, FP, FN with ignore regions (COCO's ``iscrowd``).
+
+    Predictions are matched to ``truth`` as in :func:`match_boxes`; an unmatched prediction
+    whose IoU with an ignore box reaches ``iou_threshold`` or whose centre lies inside one
+    is dropped instead of counted as a false positive. Ignore boxes never count as misses.
+
+    Parameters
+    ----------
+    pred : numpy.ndarray
+        ``(N, 5)`` ``x0, y0, x1, y1, score``.
+    truth, ignore : numpy.ndarray
+        ``(M, 4)`` and ``(K, 4)`` boxes.
+    iou_threshold : float
+
+    Returns
+    -------
+    tp, fp, fn : int
+    """
+    pred = np.asarray(pred, np.float64).reshape(-1, 5)
+    m = match_boxes(pred, truth, iou_threshold)
+    fp_idx = np.flatnonzero(m.pred_to_truth < 0)
+    fp = len(fp_idx)
+    ignore = np.asarray(ignore, np.float64).reshape(-1, 4)
+    if fp and len(ignore):
+        p = pred[fp_idx]
+        iou = box_iou(p, ignore).max(axis=1)
+        cx, cy = (p[:, 0] + p[:, 2]) / 2, (p[:, 1] + p[:, 3]) / 2
+        inside = (
+            (cx[:, None] >= ignore[None, :, 0])
+            & (cx[:, None] <= ignore[None, :, 2])
+            & (cy[:, None] >= ignore[None, :, 1])
+            & (cy[:, None] <= ignore[None, :, 3])
+        ).any(axis=1)
+        fp -= int(((iou >= iou_threshold) | inside).sum())
+    return m.tp, fp, m.fn
 
 
 def detection_scores(tp: int, fp: int, fn: int) -> dict[str, float]:

@@ -18,7 +18,6 @@ adapter
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -31,11 +30,13 @@ from phenofuse.ears.detector import (
     register_detector,
 )
 from phenofuse.ears.merge import clean_boxes, sort_boxes
-from phenofuse.ears.params import EarParams
+from phenofuse.ears.params import EarParams, resolve_model_path
 
 __all__ = ["Letterbox", "YoloOnnxDetector", "decode_yolo_output", "letterbox"]
 
 DEFAULT_INPUT = 1024
+DEFAULT_CONF = 0.25
+"""Confidence threshold of a model whose ONNX metadata names none (YOLO's default)."""
 
 
 @dataclass(frozen=True)
@@ -207,10 +208,10 @@ class YoloOnnxDetector(EarDetector):
         super().__init__(params)
         import onnxruntime as ort
 
-        path = self.params.model_path
+        path = resolve_model_path(self.params.model_path)
         if path is None:
             raise EarModelError("no ear model configured ([ears] model_path)")
-        self.path = Path(path)
+        self.path = path
         if not self.path.is_file():
             raise EarModelError("ear model file not found", self.path)
         opts = ort.SessionOptions()
@@ -243,6 +244,17 @@ class YoloOnnxDetector(EarDetector):
         else:
             self.input_size = (DEFAULT_INPUT, DEFAULT_INPUT)
         self.output_name = self.session.get_outputs()[0].name
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if self.params.conf_threshold is not None:
+            self.conf_threshold = float(self.params.conf_threshold)
+        else:
+            try:
+                self.conf_threshold = float(meta.get("conf_threshold", DEFAULT_CONF))
+            except ValueError as exc:
+                raise EarModelError(
+                    f"metadata conf_threshold={meta['conf_threshold']!r} is not a number",
+                    self.path,
+                ) from exc
 
     def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, Letterbox]:
         """Letterboxed, [0, 1]-scaled ``(1, 3, H, W)`` tensor of an RGB image, and the mapping."""
@@ -258,7 +270,7 @@ class YoloOnnxDetector(EarDetector):
             dec = decode_yolo_output(
                 out,
                 self.params.output_format,
-                self.params.conf_threshold,
+                self.conf_threshold,
                 self.params.class_ids,
                 self.params.max_candidates,
             )

@@ -10,11 +10,25 @@ footprint at the median ear depth + 0.05 m (Eq. 9).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 from pydantic import model_validator
 
 from phenofuse.config import Section, field
+
+BUNDLED_MODEL = Path(__file__).parent / "models" / "earnet.onnx"
+"""The ear detector shipped with phenofuse (``[ears] model_path = "bundled"``)."""
+
+
+def resolve_model_path(value: str | None) -> Path | None:
+    """The model file named by ``[ears] model_path``: None for no model, the bundled file
+    for ``"bundled"``, else the path as given."""
+    if value is None or str(value).strip().lower() in ("", "none"):
+        return None
+    if str(value).strip().lower() == "bundled":
+        return BUNDLED_MODEL
+    return Path(value)
 
 
 class EarParams(Section):
@@ -26,9 +40,10 @@ class EarParams(Section):
         description="Detector adapter name from the registry (phenofuse.ears.available_detectors)",
     )
     model_path: str | None = field(
-        None,
+        "bundled",
         description="Model file of the detector (an ONNX export of a YOLO-family model); "
-        "None = no ear model configured (the ear step is skipped with a qc reason)",
+        "'bundled' = the EarNet model shipped with phenofuse (docs/models/ears.md); "
+        "'none' or empty = no ear model (the ear step is skipped with a qc reason)",
     )
     output_format: Literal["auto", "yolov5", "yolov8", "end2end"] = field(
         "auto",
@@ -54,10 +69,11 @@ class EarParams(Section):
         ge=0,
         le=255,
     )
-    conf_threshold: float = field(
-        0.25,
+    conf_threshold: float | None = field(
+        None,
         description="Keep boxes whose confidence (objectness x class score for yolov5) is at "
-        "least this",
+        "least this; None = the model's own value (ONNX metadata 'conf_threshold': 0.4 for "
+        "the bundled model, chosen on its validation sets), else 0.25",
         ge=0,
         le=1,
     )

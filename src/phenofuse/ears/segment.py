@@ -281,6 +281,10 @@ def segment_box(
         try:
             if not (gc_small == cv2.GC_BGD).any():
                 raise cv2.error("no background left")
+            # GrabCut's GMM initialisation (k-means) draws from OpenCV's per-thread RNG, whose
+            # state depends on every earlier call in the process: seed it so a box's mask
+            # depends on the box alone (a resumed run then gives the same traits).
+            cv2.setRNGSeed(0)
             cv2.grabCut(
                 small, gc_small, None, bgd, fgd, params.grabcut_iterations, cv2.GC_INIT_WITH_MASK
             )

@@ -10,7 +10,6 @@ append a :class:`~phenofuse.pipeline.framework.Step` to :data:`STEPS` (see
 from __future__ import annotations
 
 from datetime import datetime
-from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
 
@@ -20,6 +19,7 @@ import pandas as pd
 from phenofuse.calibrate.cli_ddtm import load_ddtm
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
 from phenofuse.ears import EarModelError, EarParams, ears_capture, make_detector
+from phenofuse.ears.params import resolve_model_path
 from phenofuse.geometry import rig_cameras
 from phenofuse.io.images import InputError
 from phenofuse.pipeline.framework import (
@@ -412,8 +412,13 @@ def register_step(ctx: StepContext) -> StepOutput:
                     f"register_{res.strategy}(slave={name})",
                 )
             )
+    fusion = None
+    if res.fused is not None and res.fused.plant_mask.shape == (y1 - y0, x1 - x0):
+        out.rasters["fused_mask"] = res.fused.plant_mask.astype(np.uint8)
+        fusion = {"erosion_px": res.fused.erosion_px, "window_px": res.fused.window_px}
     out.meta = {
         "crop": [x0, y0, x1, y1],
+        "fusion": fusion,
         "strategy": res.strategy,
         "distance_m": res.distance_m,
         "seconds": round(res.seconds, 3),
@@ -426,7 +431,8 @@ def ears_step(ctx: StepContext) -> StepOutput:
     """Wheat ears on the RGB camera (SPEC §3): detection by tiles, masks, corrected count,
     ears per m² at the stereo ear depth, ear-top height from the stereo height map."""
     p: EarParams = ctx.params  # type: ignore[assignment]
-    if not p.model_path:
+    model = resolve_model_path(p.model_path)
+    if model is None:
         raise StepSkipped("no_ear_model", "no ear model configured ([ears] model_path)")
     rig = ctx.rig
     name = resolve_role("rgb", rig)
@@ -446,7 +452,7 @@ def ears_step(ctx: StepContext) -> StepOutput:
     out.rasters[f"{name}/ears"] = res.mask.astype(np.uint8)
     out.files["ears"] = {"frame": name, **res.summary()}
     method = (
-        f"{p.adapter}(model={Path(p.model_path).name},tiling={p.tiling},"
+        f"{p.adapter}(model={model.name},tiling={p.tiling},"
         f"merge={p.merge_method},masks={p.segment_method})"
     )
     out.traits.append(TraitValue("ears", "ear_count", float(res.corrected_count), "ears", method))
@@ -711,6 +717,38 @@ def _cwsi_traits(ctx: StepContext, temperature, sunny, brf_meta, p: TraitParams)
     return [TraitValue("sunny_leaves", "cwsi", value, "1", method)]
 
 
+def _fused_inputs(
+    ctx: StepContext, p: TraitParams, stack: np.ndarray, masks: dict[str, np.ndarray]
+) -> tuple[np.ndarray, dict[str, np.ndarray], str]:
+    """The registration's fused products applied to the per-organ band statistics.
+
+    Organ masks (not ``image``) are intersected with the common eroded plant mask (pixels
+    every aligned band sees, away from plant edges where a residual misregistration mixes
+    soil and leaf), and the BRF stack is averaged over the strategy's window on those
+    pixels (thesis Ch. VI §5.5). An organ left with fewer than ``min_organ_pixels`` keeps its
+    own mask. Returns the stack, the masks and a tag for the trait's method.
+    """
+    fusion = ctx.upstream_meta.get("register", {}).get("fusion")
+    if not p.use_fused_products or not fusion or not ctx.has_product("fused_mask"):
+        return stack, masks, ""
+    fm = ctx.product("fused_mask").astype(bool)
+    if fm.shape != stack.shape[:2]:
+        return stack, masks, ""
+    from phenofuse.register.fusion import local_mean
+
+    window = int(fusion.get("window_px", 1))
+    if window > 1:
+        stack = local_mean(stack, fm, window)
+    out = dict(masks)
+    for organ, m in masks.items():
+        if organ == "image":
+            continue
+        common = m & fm
+        if np.count_nonzero(common) >= p.min_organ_pixels:
+            out[organ] = common
+    return stack, out, f"[fused(erosion={fusion.get('erosion_px')}px,window={window}px)]"
+
+
 def traits_step(ctx: StepContext) -> StepOutput:
     """Per-organ BRF medians and vegetation indices (SPEC §6)."""
     p: TraitParams = ctx.params  # type: ignore[assignment]
@@ -729,6 +767,7 @@ def traits_step(ctx: StepContext) -> StepOutput:
         masks["sunny_leaves"] = sunlit & (labels == 1)
         masks["shady_leaves"] = ~sunlit & (labels == 1)
     band_nm = list(meta["band_nm"])
+    stack, masks, fused_tag = _fused_inputs(ctx, p, stack, masks)
     thermal = resolve_role("thermal", ctx.rig)
     temperature = None
     if thermal is not None and ctx.has_product(f"aligned_{thermal}"):
@@ -762,7 +801,7 @@ def traits_step(ctx: StepContext) -> StepOutput:
                         f"brf_{nm:g}",
                         organ_median(stack[..., i], m),
                         "1",
-                        "median_brf_over_organ_mask",
+                        f"median_brf_over_organ_mask{fused_tag}",
                     )
                 )
         for name in p.indices:
@@ -771,7 +810,9 @@ def traits_step(ctx: StepContext) -> StepOutput:
             if values is None:
                 continue
             out.traits.append(
-                TraitValue(organ, name, organ_median(values, m), "1", f"median({idx.formula})")
+                TraitValue(
+                    organ, name, organ_median(values, m), "1", f"median({idx.formula}){fused_tag}"
+                )
             )
     return out
 
@@ -804,10 +845,10 @@ STEPS: tuple[Step, ...] = (
         sensors=(("master",),),
         uses=("stereo", "ears"),
         section="registration",
-        outputs=("aligned_<sensor>", "depth", "height"),
-        version="1",
+        outputs=("aligned_<sensor>", "depth", "height", "fused_mask"),
+        version="2",
         description="every slave aligned on the 800-nm master, cropped to the common zone; "
-        "depth/height in the master frame",
+        "depth/height in the master frame; the common eroded plant mask (fused_mask)",
     ),
     Step(
         name="plant",
@@ -857,10 +898,12 @@ STEPS: tuple[Step, ...] = (
         func=traits_step,
         sensors=(("master",),),
         needs=("brf", "organs"),
+        uses=("register",),
         section="traits",
         context=("weather",),
-        version="1",
-        description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ",
+        version="2",
+        description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ "
+        "(on the registration's fused products)",
     ),
 )
 

@@ -119,7 +119,10 @@ def step_key(
     upstream_keys: dict[str, str],
     context: dict[str, Any] | None = None,
 ) -> str:
-    """Cache key: hash of the step's inputs, parameters and code version."""
+    """Cache key: hash of the step's inputs, parameters, model file and code version."""
+    from phenofuse.ears.params import resolve_model_path
+
+    model = resolve_model_path(getattr(params, "model_path", None)) if params else None
     payload = {
         "step": step.name,
         "version": step.version,
@@ -131,6 +134,7 @@ def step_key(
         "exposures": {s: capture.exposures.get(s) for s in sensors},
         "time": capture.time.isoformat(),
         "ils": file_digest(capture.ils_path) if capture.ils_path else None,
+        "model": file_digest(model) if model is not None else None,
         "upstream": upstream_keys,
         "context": {k: _jsonable((context or {}).get(k)) for k in step.context},
     }
