@@ -767,7 +767,7 @@ def traits_step(ctx: StepContext) -> StepOutput:
         masks["sunny_leaves"] = sunlit & (labels == 1)
         masks["shady_leaves"] = ~sunlit & (labels == 1)
     band_nm = list(meta["band_nm"])
-    stack, masks, fused_tag = _fused_inputs(ctx, p, stack, masks)
+    organ_stack, masks, fused_tag = _fused_inputs(ctx, p, stack, masks)
     thermal = resolve_role("thermal", ctx.rig)
     temperature = None
     if thermal is not None and ctx.has_product(f"aligned_{thermal}"):
@@ -799,20 +799,20 @@ def traits_step(ctx: StepContext) -> StepOutput:
                     TraitValue(
                         organ,
                         f"brf_{nm:g}",
-                        organ_median(stack[..., i], m),
+                        organ_median(organ_stack[..., i], m),
                         "1",
                         f"median_brf_over_organ_mask{fused_tag}",
                     )
                 )
         for name in p.indices:
             idx = INDICES[name]
-            values = compute_index(idx, stack, band_nm)
+            # the image-level index uses the bands as they are (all pixels, no fusion)
+            values = compute_index(idx, stack if organ == "image" else organ_stack, band_nm)
             if values is None:
                 continue
+            tag = "" if organ == "image" else fused_tag
             out.traits.append(
-                TraitValue(
-                    organ, name, organ_median(values, m), "1", f"median({idx.formula}){fused_tag}"
-                )
+                TraitValue(organ, name, organ_median(values, m), "1", f"median({idx.formula}){tag}")
             )
     return out
 
