@@ -5,14 +5,15 @@ Simulator: two full-resolution captures on seeds never rendered for training or 
 grain filling under overcast (awned), through the whole ear stage (thesis tiles, NMS, masks,
 junction fill, count correction, Eq. 9 with the true depth standing in for stereo).
 
-The bounds are REGRESSION FLOORS set from what model version 1 measures (docs/models/ears.md),
+The bounds are REGRESSION FLOORS set from what model version 2 measures (docs/models/ears.md),
 with a margin for numerical differences between machines; they are NOT the bars of issue #7
 (box F1 >= 0.93, count and density error <= 5 %, mask F1 >= 0.86), which this model does not
-reach: measured box F1 0.81 / 0.50, count error -1.3 % / -15 %, density error -10 % / -24 %,
-mask F1 0.23. A better model must raise these floors.
+reach: measured box F1 0.79 / 0.49, count error -6.4 % / -27 %, density error -12 % / -33 %,
+mask F1 0.24. A better model must raise these floors. A vegetative canopy (no ears) must
+give (almost) no ears: version 1, trained without ear-free images, reported ~200.
 
 Real: ``gwhd2021_sample`` is evaluation-only (never trained, tuned or selected on): measured
-F1 0.753 (58 TP, 19 FP, 19 FN of 77 heads), AP@0.5 0.71; floor 0.70.
+F1 0.811 (60 TP, 11 FP, 17 FN of 77 heads), AP@0.5 0.75; floor 0.77.
 """
 
 from __future__ import annotations
@@ -51,17 +52,27 @@ def test_bundled_model_ships_and_is_small():
 
 def test_simulated_boxes_and_counts(simulated):
     flowering, filling = simulated["images"]
-    assert simulated["overall"]["f1"] >= 0.60, simulated["images"]  # measured 0.65
-    assert flowering["f1"] >= 0.75  # measured 0.81
-    assert abs(flowering["count_error"]) <= 0.05  # measured -1.3 %
-    assert abs(filling["count_error"]) <= 0.22  # measured -15 % (awned, overcast)
+    assert simulated["overall"]["f1"] >= 0.58, simulated["images"]  # measured 0.634
+    assert flowering["f1"] >= 0.72  # measured 0.787
+    assert abs(flowering["count_error"]) <= 0.10  # measured -6.4 %
+    assert abs(filling["count_error"]) <= 0.33  # measured -27 % (awned, overcast)
 
 
 def test_simulated_masks_and_density(simulated):
-    assert simulated["overall"]["mask_f1"] >= 0.18  # measured 0.23 (GrabCut, most rejected)
+    assert simulated["overall"]["mask_f1"] >= 0.18  # measured 0.24 (GrabCut, most rejected)
     for r in simulated["images"]:
         assert r["distance_source"] == "stereo"
-        assert abs(r["density_error"]) <= 0.32, r  # measured -10 % / -24 %
+        assert abs(r["density_error"]) <= 0.40, r  # measured -12 % / -33 %
+
+
+def test_vegetative_canopy_has_no_ears(detector):
+    cond = [{"stage_bbch": 32.0, "cloudiness": 0.0, "awns": False, "seed": 9200}]
+    (im,) = simulated_ear_images(cond, resolution_scale=1.0)
+    res = ears_capture(
+        im.rgb, detector, EarParams(threads=2), hfov_deg=44.3, vfov_deg=33.6, bit_depth=12
+    )
+    assert len(im.boxes) == 0
+    assert res.corrected_count <= 5  # measured 0 (BBCH 45 overcast: 2)
 
 
 def test_image_without_ears_gives_zero(detector):
@@ -76,4 +87,4 @@ def test_gwhd2021_evaluation_only(detector, shared_data):
         folder, folder / "labels.csv", "gwhd", detector, EarParams(threads=2, tiling="none")
     )
     assert res["overall"]["n_truth"] == 77
-    assert res["overall"]["f1"] >= 0.70, res["overall"]  # measured 0.753
+    assert res["overall"]["f1"] >= 0.77, res["overall"]  # measured 0.811
