@@ -66,7 +66,9 @@ def test_thesis_linear_regression_on_distance():
     # line through 1.0-2.2 m misses it by several px (measured: ~3.6 px within 1.3-1.9 m,
     # ~9 px at the ends), the order of the thesis' RMSE 2.7-8.6 px.  That is why the
     # default regressor is 1/d (exact, previous test); "distance" stays available.
-    assert 1.0 < max(errs.values()) < 12.0
+    worst = max(errs.values())
+    assert worst > 1.0, errs  # linear-in-d cannot reach the 1-px agreement of 1/d
+    assert worst < 12.0, errs  # ... but stays at the thesis' error scale
     table = fit.table()
     assert [r["name"] for r in table] == list(COEFFICIENTS)
     assert all(np.isfinite(r["rmse"]) and 0 <= r["r2"] <= 1 for r in table)

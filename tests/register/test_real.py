@@ -70,7 +70,9 @@ def test_micasense_ecc_improves_mi(mica, band):
     # measured at full size: NMI 1.035 -> 1.102 (green), 1.040 -> 1.171 (red edge)
     assert mi > mi0 + 0.02, (mi0, mi)
     # the lens offsets are ~8 px at full size (upstream alignment): a few px here
-    assert 1.0 < np.hypot(*out.transform.H[:2, 2]) < 30.0
+    offset = float(np.hypot(*out.transform.H[:2, 2]))
+    assert offset > 1.0, offset  # ECC found the lens offset (identity would give 0)
+    assert offset < 30.0, offset  # and did not run away
 
 
 def test_micasense_bspline_improves_mi(mica):
