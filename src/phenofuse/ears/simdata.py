@@ -102,19 +102,9 @@ def ear_boxes(
     if not sel.any():
         z = np.zeros((0, 4))
         return z, z.copy(), np.zeros(0, int)
-    h, w = ear_id.shape
-    yy, xx = np.divmod(np.flatnonzero(sel), w)
-    e = ear_id[sel]
-    n = int(e.max()) + 1
-    cnt = np.bincount(e, minlength=n)
-    x0 = np.full(n, w)
-    y0 = np.full(n, h)
-    x1 = np.full(n, -1)
-    y1 = np.full(n, -1)
-    np.minimum.at(x0, e, xx)
-    np.minimum.at(y0, e, yy)
-    np.maximum.at(x1, e, xx)
-    np.maximum.at(y1, e, yy)
+    from phenofuse.simulate.truth import instance_boxes
+
+    cnt, x0, y0, x1, y1 = instance_boxes(ear_id, int(ear_id.max()) + 1)
     all_boxes = np.stack([x0, y0, x1 + 1, y1 + 1], axis=1).astype(np.float64)
     present = cnt > 0
     keep = present & (cnt >= min_visible_px)

@@ -19,6 +19,28 @@ from phenofuse.simulate.capture import CaptureResult
 ANGLE_BINS = np.arange(0.0, 91.0, 5.0)
 
 
+def instance_boxes(ids: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+    """Pixel count and inclusive box of each instance 0..n-1 of an id raster (-1 = none).
+
+    Returns ``(count, x0, y0, x1, y1)``, int arrays of length ``n``; an absent instance has
+    count 0 and an empty box (x0 = W, x1 = -1).
+    """
+    h, w = ids.shape
+    sel = ids >= 0
+    yy, xx = np.divmod(np.flatnonzero(sel), w)
+    e = ids[sel]
+    cnt = np.bincount(e, minlength=n)
+    x0 = np.full(n, w)
+    y0 = np.full(n, h)
+    x1 = np.full(n, -1)
+    y1 = np.full(n, -1)
+    np.minimum.at(x0, e, xx)
+    np.minimum.at(y0, e, yy)
+    np.maximum.at(x1, e, xx)
+    np.maximum.at(y1, e, yy)
+    return cnt, x0, y0, x1, y1
+
+
 def ears_truth(cap: CaptureResult, min_pixels: int = 5) -> list[dict]:
     """Every ear of the scene: 3-D rachis, top height, and per camera its visible box.
 
@@ -42,20 +64,7 @@ def ears_truth(cap: CaptureResult, min_pixels: int = 5) -> list[dict]:
         if not np.any(sel):
             boxes[name] = None
             continue
-        H, W = r.ear_id.shape
-        yy, xx = np.divmod(np.flatnonzero(sel), W)
-        e = ids[sel]
-        n = len(s.ear_base)
-        cnt = np.bincount(e, minlength=n)
-        x0 = np.full(n, W)
-        y0 = np.full(n, H)
-        x1 = np.full(n, -1)
-        y1 = np.full(n, -1)
-        np.minimum.at(x0, e, xx)
-        np.minimum.at(y0, e, yy)
-        np.maximum.at(x1, e, xx)
-        np.maximum.at(y1, e, yy)
-        boxes[name] = (cnt, x0, y0, x1, y1)
+        boxes[name] = instance_boxes(r.ear_id, len(s.ear_base))
     for i in range(len(s.ear_base)):
         centre = 0.5 * (s.ear_base[i] + s.ear_tip[i])
         rec = {
