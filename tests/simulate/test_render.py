@@ -91,3 +91,27 @@ def test_thread_count_does_not_change_the_capture(monkeypatch):
         assert np.array_equal(a.corr_visible[n], b.corr_visible[n]), n
     # the stereo pair shares the left camera's auto-exposure
     assert a.exposures["rgb_right"] == a.exposures["rgb_left"]
+
+
+def test_leaf_texture_is_fixed_to_the_tissue(canopy):
+    """The leaf texture has mean 1 and the configured sd, depends only on (leaf, s, w) so
+    every camera sees the same pattern, differs between leaves, and is off at contrast 0."""
+    import dataclasses
+
+    scene, _ = canopy
+    rng = np.random.default_rng(0)
+    n = 200_000
+    leaf = rng.integers(0, len(scene.leaf_length), n)
+    uv = np.column_stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)]).astype(np.float32)
+    t = scene.leaf_texture(leaf, uv)
+    c = scene.leaf_texture_contrast
+    assert c == SimulationParams().scene.leaf_texture_contrast > 0
+    assert np.mean(t) == pytest.approx(1.0, abs=0.003)
+    assert np.median(t) == pytest.approx(1.0, abs=0.005)  # symmetric: organ medians kept
+    assert np.std(t) == pytest.approx(c, rel=0.1)
+    assert np.all(np.abs(t - 1) <= 3 * c + 1e-6)
+    np.testing.assert_array_equal(scene.leaf_texture(leaf, uv), t)  # no state, no RNG
+    other = scene.leaf_texture((leaf + 1) % len(scene.leaf_length), uv)
+    assert abs(np.corrcoef(t, other)[0, 1]) < 0.05
+    flat = dataclasses.replace(scene, leaf_texture_contrast=0.0)
+    np.testing.assert_array_equal(flat.leaf_texture(leaf, uv), 1.0)

@@ -48,6 +48,21 @@ class SceneParams(Section):
         60.0, description="Largest twist of a leaf about its midrib from base to tip", unit="deg"
     )
     leaf_length_width_ratio: float = field(16.0, description="Leaf length / maximum width", gt=1)
+    leaf_texture_contrast: float = field(
+        0.08,
+        description="Standard deviation of the multiplicative leaf-tissue texture (mottling "
+        "along the veins), fixed to the leaf surface so that every camera sees the same "
+        "pattern; 0 renders uniform leaves (stereo then has nothing to match inside a leaf)",
+        ge=0,
+        le=0.3,
+    )
+    leaf_texture_cell_m: float = field(
+        0.0025,
+        description="Cell size across the leaf of the finer texture octave (the coarser one is "
+        "2.5x larger; cells are 3x longer along the leaf, like vein-parallel streaks)",
+        unit="m",
+        gt=0,
+    )
     spikelets_per_ear: int = field(18, description="Spikelets along the rachis of an ear", ge=4)
     ear_length_m: float = field(0.085, description="Length of a mature ear", unit="m", gt=0)
     awns: bool = field(False, description="Draw awns on the spikelets (awned varieties)")

@@ -516,8 +516,11 @@ def render_camera(
         return out
 
     li = np.flatnonzero(is_leaf)
+    leaf_tex = None
     if li.size:
-        m2, dmg = _leaf_material(scene, f[li], uv_at(li), mat[li])
+        leaf_uv = uv_at(li)
+        m2, dmg = _leaf_material(scene, f[li], leaf_uv, mat[li])
+        leaf_tex = scene.leaf_texture(scene.face_object[f[li]], leaf_uv)
         mat[li] = m2
         labels[li[dmg]] = sc.DAMAGED
     target_temp = None
@@ -538,6 +541,8 @@ def render_camera(
     si = np.flatnonzero(organ == sc.SOIL) if all_hit else np.flatnonzero(hit & (organ == sc.SOIL))
     if si.size:
         tex[si] = scene.soil_texture(pts[si, 0], pts[si, 1])
+    if leaf_tex is not None:
+        tex[li] = leaf_tex
     nch = len(weights)
     refl = np.empty((n, nch), f32)
     # (6, C, M): 1-D takes from tiny contiguous per-channel tables

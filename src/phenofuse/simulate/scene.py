@@ -89,6 +89,8 @@ class Scene:
     wind_amplitude_m: float = 0.0
     wind_frequency_hz: float = 1.0
     crop: dict = field(default_factory=dict)
+    leaf_texture_contrast: float = 0.0  # sd of the multiplicative leaf texture (0: none)
+    leaf_texture_cell_m: float = 0.0025  # finer octave's cell size across the leaf (m)
     texture: object | None = None  # targets.Texture of a flat target (organ 5), if any
     target_pose: tuple | None = None  # (R, centre) of that target in the rig frame
 
@@ -122,6 +124,32 @@ class Scene:
         """Multiplicative soil reflectance texture (≈ 0.7-1.3) at rig-frame x, y."""
         _, tex, x0, y0, step = self.soil_grid
         return map_coordinates(tex, [(y - y0) / step, (x - x0) / step], order=1, mode="nearest")
+
+    def leaf_texture(self, leaf: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """Multiplicative leaf-tissue texture (mean 1) at leaf coordinates ``uv`` of ``leaf``.
+
+        Two octaves of value noise in the leaf's own metric coordinates (m along the
+        midrib, m across it), hashed per leaf, so the pattern is fixed to the tissue: both
+        stereo cameras, and every other camera, see the same texture at the same surface
+        point. Cells are 3x longer along the leaf than across it (vein-parallel streaks).
+        The sum has standard deviation ``leaf_texture_contrast`` and is clipped to
+        +-3 sd (symmetric, so organ medians keep their material reflectance).
+        """
+        out = np.ones(len(leaf), np.float32)
+        if self.leaf_texture_contrast <= 0 or not len(leaf):
+            return out
+        along = uv[:, 0] * self.leaf_length[leaf]
+        across = uv[:, 1] * (0.5 * self.leaf_width[leaf])
+        acc = np.zeros(len(leaf), np.float32)
+        for octave, (scale, weight) in enumerate(((1.0, 0.6), (2.5, 0.8))):
+            cell = self.leaf_texture_cell_m * scale
+            acc += weight * _value_noise(along / (3 * cell), across / cell, leaf, octave)
+        # value noise of uniform(-1, 1) lattice values, smoothstep-interpolated, has sd
+        # 0.43 per octave (measured on 2e5 points); the weights' root-sum-square is 1
+        acc *= np.float32(self.leaf_texture_contrast / 0.43)
+        c = 3 * self.leaf_texture_contrast
+        out += np.clip(acc, -c, c)
+        return out
 
     def face_normals(self, vertices: np.ndarray | None = None) -> np.ndarray:
         """Unit face normals (F, 3) of the (possibly displaced) vertices."""
@@ -579,7 +607,40 @@ def build_scene(
         wind_amplitude_m=params.wind_amplitude_m * wind_speed_m_s,
         wind_frequency_hz=params.wind_frequency_hz,
         crop=crop.as_dict(),
+        leaf_texture_contrast=params.leaf_texture_contrast,
+        leaf_texture_cell_m=params.leaf_texture_cell_m,
     )
+
+
+def _hash01(i: np.ndarray, j: np.ndarray, k: np.ndarray, salt: int) -> np.ndarray:
+    """Uniform(-1, 1) float32 from integer lattice coordinates (i, j) of object k (uint32 hash)."""
+    h = i.astype(np.uint32) * np.uint32(73856093)
+    h ^= j.astype(np.uint32) * np.uint32(19349663)
+    h ^= k.astype(np.uint32) * np.uint32(83492791) + np.uint32(salt * 2654435761 % 2**32)
+    h ^= h >> np.uint32(13)
+    h *= np.uint32(0x5BD1E995)
+    h ^= h >> np.uint32(15)
+    return (h >> np.uint32(8)).astype(np.float32) * np.float32(2.0 / 2**24) - np.float32(1.0)
+
+
+def _value_noise(x: np.ndarray, y: np.ndarray, k: np.ndarray, salt: int) -> np.ndarray:
+    """Smooth value noise in (-1, 1) at lattice coordinates (x, y), independent per object k."""
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    ix, iy = np.floor(x), np.floor(y)
+    fx, fy = (x - ix).astype(np.float32), (y - iy).astype(np.float32)
+    fx = fx * fx * (3 - 2 * fx)
+    fy = fy * fy * (3 - 2 * fy)
+    ix = ix.astype(np.int64)
+    iy = iy.astype(np.int64)
+    with np.errstate(over="ignore"):
+        v00 = _hash01(ix, iy, k, salt)
+        v10 = _hash01(ix + 1, iy, k, salt)
+        v01 = _hash01(ix, iy + 1, k, salt)
+        v11 = _hash01(ix + 1, iy + 1, k, salt)
+    a = v00 + (v10 - v00) * fx
+    b = v01 + (v11 - v01) * fx
+    return a + (b - a) * fy
 
 
 def _soil_h(soil_grid, x, y):
