@@ -14,6 +14,7 @@ from phenofuse.register.qa import (
     Tolerance,
     checkerboard,
     control_point_error_mm,
+    ddtm_family,
     depth_range,
     deviation_tolerance,
     expected_parallax_mm,
@@ -21,6 +22,7 @@ from phenofuse.register.qa import (
     homography_plausibility,
     overlay,
     plant_mask_error,
+    scene_depth_range,
 )
 
 PQ = RegistrationParams().plausibility
@@ -49,6 +51,33 @@ def test_homography_plausibility_rules():
     folded = np.array([[1.0, 0, 0], [0, 1.0, 0], [0.004, 0, 1]])  # horizon inside the frame
     assert not homography_plausibility(folded, np.eye(3), (640, 512), PQ, tol).ok
     assert not homography_plausibility(np.full((3, 3), np.nan), H0, (640, 512), PQ, tol).ok
+
+
+def test_a_deviation_no_plane_in_range_explains_is_rejected():
+    """Depth moves a slave only along its baseline: a shift of parallax size across it is an
+    error, though the parallax rule alone (size only) lets it pass."""
+    from phenofuse.geometry import rig_cameras
+    from phenofuse.simulate.rig import thesis_rig
+
+    cams = rig_cameras(thesis_rig(0.5))
+    slave, master = cams["ms900"], cams["ms800"]  # 35 mm beside the master, along x
+    d, near_far = 1.45, scene_depth_range(1.45, PQ, (1.0, 1.6))
+    assert near_far == (1.0, 1.6)
+    family = ddtm_family(lambda z: geometric_ddtm(slave, master, z), near_far)
+    tol = deviation_tolerance(slave, master, d, PQ, near_far)
+    H_d = geometric_ddtm(slave, master, d)
+    wh = (slave.width, slave.height)
+    # a plane at the near end of the range: within the parallax tolerance and on the family
+    v = homography_plausibility(geometric_ddtm(slave, master, 1.05), H_d, wh, PQ, tol, None, family)
+    assert v.ok and v.metrics["off_plane_mm"] < 1.0, v
+    # a shift across the baseline (along y) of 90 % of the parallax tolerance
+    px = 0.9 * tol.mm / tol.mm_per_slave_px
+    across = np.array([[1.0, 0, 0], [0, 1.0, px], [0, 0, 1]]) @ H_d
+    size_only = homography_plausibility(across, H_d, wh, PQ, tol)
+    assert size_only.ok  # the parallax rule alone accepts it ...
+    v = homography_plausibility(across, H_d, wh, PQ, tol, None, family)
+    assert not v.ok and v.reason.startswith("no plane in the depth range explains it"), v
+    assert v.metrics["off_plane_mm"] > PQ.max_off_plane_mm
 
 
 def test_tolerance_is_physical_and_scale_free():

@@ -91,17 +91,19 @@ def _old_corner_shift_px(H, H_ddtm, slave_wh) -> float:
 
 
 @pytest.mark.parametrize(
-    ("bbch", "cloudiness", "seed", "slave", "method"),
+    ("bbch", "cloudiness", "seed", "slave", "method", "reason"),
     [
-        # thermal DFT locks on the wrong phase peak: measured 110 mm deviation (31 thermal px,
-        # 54 master px: inside the former 60-px corner tolerance), control-point error 112 mm
-        (65, 1.0, 13, "thermal", "dft"),
-        # cross-band ECC on 680 nm locks on the soil texture at quarter size: measured 46 mm
-        # deviation (19 px corner shift: passed the former rule), error 17.9 mm vs DDTM 1.2 mm
-        (32, 1.0, 11, "ms680", "ecc"),
+        # thermal DFT locks on a wrong phase peak: measured 52 mm deviation (15 thermal px:
+        # inside the former 60-px corner tolerance), control-point error 49 mm. The parallax
+        # rule alone passes it (tolerance 61 mm: 82-mm baseline, soil to ear depths), but no
+        # plane in the depth range explains it: 28 mm off the nearest plane's DDTM
+        (65, 1.0, 13, "thermal", "dft", "no plane in the depth range"),
+        # cross-band ECC on 680 nm locks on the soil texture at quarter size: measured 45 mm
+        # deviation (19 px corner shift: passed the former rule), error 19 mm vs DDTM 1.2 mm
+        (32, 1.0, 11, "ms680", "ecc", "deviation from DDTM"),
     ],
 )
-def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method):
+def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method, reason):
     """Quarter-size failures the former 60-px corner rule accepted are rejected now."""
     from phenofuse.calibrate.ddtm import geometric_ddtm
     from phenofuse.register import register_slave
@@ -123,7 +125,7 @@ def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method
     H0 = geometric_ddtm(cams[slave], cams["ms800"], d)
     out = (register_dft if method == "dft" else register_ecc)(master, img, H0)
     e_method = float(np.nanmean(control_point_error_mm(out.transform, P, Q, Z, f)))
-    assert e_method > 10.0, e_method  # measured 112 mm (DFT), 17.9 mm (ECC)
+    assert e_method > 10.0, e_method  # measured 49 mm (DFT), 19 mm (ECC)
     assert _old_corner_shift_px(out.transform.H, H0, (img.shape[1], img.shape[0])) < 60.0
     # the stage: the truth depth gives the depth range (soil included: the widest, most
     # lenient parallax a stereo depth could give)
@@ -144,7 +146,7 @@ def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method
     )
     assert r.method == "ddtm"
     assert r.attempts[0].method == method and not r.attempts[0].ok
-    assert r.attempts[0].reason.startswith("implausible: deviation from DDTM"), r.attempts[0]
-    assert r.qc.startswith(f"fallback: {method}: implausible: deviation from DDTM"), r.qc
+    assert r.attempts[0].reason.startswith(f"implausible: {reason}"), r.attempts[0]
+    assert r.qc.startswith(f"fallback: {method}: implausible: {reason}"), r.qc
     e = float(np.nanmean(control_point_error_mm(r.transform, P, Q, Z, f)))
     assert e < 0.2 * e_method, (e, e_method)

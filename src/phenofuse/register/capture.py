@@ -244,6 +244,10 @@ def register_slave(
     if depth_range_m is None and depth is not None and np.any(np.isfinite(depth)):
         depth_range_m = qa.depth_range(depth, pq)
     tol = qa.deviation_tolerance(slave_camera, master_camera, distance_m, pq, depth_range_m)
+    family = qa.ddtm_family(
+        lambda z: _ddtm(slave_camera, master_camera, z, ddtm),
+        qa.scene_depth_range(distance_m, pq, depth_range_m),
+    )
     attempts: list[Attempt] = []
     try:
         qa.check_black(slave, full_scale, pq)
@@ -341,7 +345,9 @@ def register_slave(
             }
         else:
             raise ValueError(f"unknown registration method {method!r}")
-        verdict = qa.homography_plausibility(out.transform.H, H_ddtm, slave_wh, pq, tol, shape)
+        verdict = qa.homography_plausibility(
+            out.transform.H, H_ddtm, slave_wh, pq, tol, shape, family
+        )
         if not verdict.ok:
             raise RegistrationError(f"implausible: {verdict.reason}")
         return out, verdict.metrics

@@ -224,6 +224,18 @@ class PlausibilityParams(Section):
         "add to the budget; 1 = the largest correction a global plane can physically make",
         ge=0,
     )
+    max_off_plane_mm: float = field(
+        20.0,
+        description="A global transform must also match the DDTM of SOME plane between the "
+        "nearest and farthest scene depth within this, on the canopy: depth moves the slave "
+        "only along the parallax direction, so a deviation no plane in range explains is an "
+        "error (a homography fitted to a scene spanning several depths is no single plane's, "
+        "hence the margin). Simulator, 4 captures x 7 slaves x 5 methods at scale 0.25: "
+        "accurate refinements (< 6 mm error) lie <= 15.8 mm off every plane; a thermal DFT "
+        "with 49 mm error that the parallax rule passed lies 28 mm off",
+        unit="mm",
+        ge=0,
+    )
     assumed_depth_range_m: float = field(
         0.3,
         description="Without a depth map the scene is assumed to lie within the DDTM distance "

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -262,16 +263,37 @@ def deviation_tolerance(
         Allowed deviation in mm and its conversion to slave and master pixels.
     """
     d = float(distance_m)
-    if depth_range_m is None:
-        r = params.assumed_depth_range_m
-        depth_range_m = (max(0.05 * d, d - r), d + r)
-    par = expected_parallax_mm(slave_camera, master_camera, d, depth_range_m)
+    par = expected_parallax_mm(
+        slave_camera, master_camera, d, scene_depth_range(d, params, depth_range_m)
+    )
     return Tolerance(
         params.max_deviation_mm + params.parallax_factor * par,
         par,
         1000.0 * d / float(slave_camera.K[0, 0]),
         1000.0 * d / float(master_camera.K[0, 0]),
     )
+
+
+def scene_depth_range(
+    distance_m: float, params: PlausibilityParams, depth_range_m: tuple[float, float] | None
+) -> tuple[float, float]:
+    """``(near, far)`` depth (m) the plausibility rules use, the DDTM distance included:
+    ``depth_range_m`` when known, else ``distance_m -+ params.assumed_depth_range_m``."""
+    d = float(distance_m)
+    if depth_range_m is None:
+        r = params.assumed_depth_range_m
+        depth_range_m = (max(0.05 * d, d - r), d + r)
+    return min(float(depth_range_m[0]), d), max(float(depth_range_m[1]), d)
+
+
+def ddtm_family(
+    ddtm_at: Callable[[float], np.ndarray], near_far: tuple[float, float], n: int = 13
+) -> list[np.ndarray]:
+    """DDTM homographies of ``n`` planes evenly spaced in inverse depth between near and far
+    (parallax is linear in 1/z, so the spacing is uniform in slave pixels)."""
+    near, far = near_far
+    inv = np.linspace(1.0 / near, 1.0 / far, n)
+    return [ddtm_at(float(1.0 / v)) for v in inv]
 
 
 def _grid(size_wh: tuple[int, int], n: int = 9) -> np.ndarray:
@@ -325,13 +347,17 @@ def homography_plausibility(
     params: PlausibilityParams,
     tolerance: Tolerance,
     master_shape: tuple[int, int] | None = None,
+    family: list[np.ndarray] | None = None,
 ) -> Plausibility:
     """Plausibility of a global slave -> master homography against the DDTM expectation.
 
     Checks: finite; the warped slave border (its 4 corners) is a convex quadrilateral in
     front of the camera; the homography reads the slave at most ``tolerance`` away from the
-    DDTM (:func:`homography_deviation_px`, compared in mm on the canopy); the footprint area
-    changes by at most ``max_area_change``.
+    DDTM (:func:`homography_deviation_px`, compared in mm on the canopy); when ``family``
+    (the DDTMs of planes across the scene's depth range) is given, it is within
+    ``params.max_off_plane_mm`` of at least one of them (the parallax bound alone accepts a
+    deviation of the right size in any direction, but depth only moves the slave along the
+    parallax direction); the footprint area changes by at most ``max_area_change``.
 
     Parameters
     ----------
@@ -345,12 +371,15 @@ def homography_plausibility(
         Allowed deviation (:func:`deviation_tolerance`).
     master_shape
         Master (H, W): only the part of the slave the DDTM puts in the master is judged.
+    family
+        DDTM homographies of planes between the nearest and farthest scene depth
+        (:func:`ddtm_family`); None skips the off-plane check.
 
     Returns
     -------
     Plausibility
         Metrics ``deviation_px`` (slave px), ``deviation_mm``, ``tolerance_mm``,
-        ``parallax_mm``, ``area_change``.
+        ``parallax_mm``, ``area_change``, and ``off_plane_mm`` with a family.
     """
     if H is None or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-12:
         return Plausibility(False, "non-finite transform")
@@ -379,6 +408,16 @@ def homography_plausibility(
             f"(parallax {tolerance.parallax_mm:.1f} mm)",
             metrics,
         )
+    if family:
+        off = min(homography_deviation_px(H, Hz, slave_size_wh, master_shape) for Hz in family)
+        metrics["off_plane_mm"] = off * tolerance.mm_per_slave_px
+        if not metrics["off_plane_mm"] <= params.max_off_plane_mm:
+            return Plausibility(
+                False,
+                f"no plane in the depth range explains it: {metrics['off_plane_mm']:.1f} mm "
+                f"off the nearest plane's DDTM > {params.max_off_plane_mm:g} mm",
+                metrics,
+            )
     if change > params.max_area_change:
         return Plausibility(
             False, f"area_change {change:.3f} > {params.max_area_change:g}", metrics
