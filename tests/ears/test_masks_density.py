@@ -231,3 +231,27 @@ def test_grabcut_in_a_dense_cluster_uses_neighbour_boxes():
     for b in res:
         full[b.y0 : b.y0 + b.mask.shape[0], b.x0 : b.x0 + b.mask.shape[1]] |= b.mask
     assert iou(full, truth.astype(bool)) > 0.8
+
+
+def test_resolution_check_refuses_images_too_coarse_for_the_model():
+    """Quarter-size thesis captures (640 px over 44.3°) sample 1.78 mm at 1.4 m: the bundled
+    model reports 37-77 false ears on ear-free canopies there (docs/models/ears.md), so the
+    stage refuses them; half size (0.89 mm) and full size run."""
+    from phenofuse.ears.density import ground_sampling_mm, resolution_check
+
+    assert ground_sampling_mm(2560, 44.3, 1.4) == pytest.approx(0.4456, abs=1e-3)
+    p = EarParams()
+    assert p.max_ground_sampling_mm == 1.0
+    depth = np.full((64, 80), 1.4)
+    depth[:10] = np.nan  # holes are ignored
+    depth[10:12] = 9.0  # outside depth_range_m: ignored
+    gsd, d, msg = resolution_check(1280, 44.3, p, depth)
+    assert msg is None and d == pytest.approx(1.4) and gsd == pytest.approx(0.891, abs=1e-3)
+    gsd, d, msg = resolution_check(640, 44.3, p, depth)
+    assert gsd == pytest.approx(1.781, abs=1e-3)
+    assert "1.78 mm per pixel at 1.40 m" in msg and "max_ground_sampling_mm = 1" in msg
+    # no usable depth: the configured distance (1.5 m)
+    _, d, _ = resolution_check(640, 44.3, p, np.full((8, 8), np.nan))
+    assert d == p.default_ear_distance_m
+    # the limit can be lifted for a model trained at that scale
+    assert resolution_check(640, 44.3, EarParams(max_ground_sampling_mm=None), depth)[2] is None

@@ -52,6 +52,13 @@ def test_every_step_runs(run):
         frame = json.loads((summary.output_dir / "captures" / cid / "frame.json").read_text())
         assert frame["reference"] == "ms800"
         assert frame["band_nm"] == [490, 550, 680, 720, 800, 900]
+    # the RGB images of this tiny campaign (128 px wide) are far too coarse for the ear
+    # detector: the step says so instead of counting leaves as ears
+    ears = con.execute("SELECT capture_id, reason, message FROM qc WHERE step = 'ears'").df()
+    assert set(_canopy(folder)) <= set(ears.capture_id), ears
+    assert set(ears.reason) == {"ear_resolution_too_low"}, ears
+    assert ears.message.str.contains("max_ground_sampling_mm").all()
+    assert "ear_count" not in set(pd.read_parquet(summary.output_dir / "traits.parquet").trait)
 
 
 def test_image_reflectance_matches_truth(run):

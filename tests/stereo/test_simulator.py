@@ -121,8 +121,8 @@ def test_height_on_simulator_full_resolution(sim_run):
     # spreads the true soil depths over +-1 cm)
     assert res.ground_method == "soil_mode"
     assert res.ground_distance_m == pytest.approx(soil, abs=0.005)
-    # issue #4 must-holds (measured: median 8.6 / 8.2 mm, p95 0.243 / 0.246 vs 0.245 /
-    # 0.246, plausible 92.6 / 95 %)
+    # issue #4 must-holds (measured: median 9.0 / 7.6 mm, p95 0.241 / 0.245 vs 0.245 /
+    # 0.246, plausible 92.6 / 94.5 %)
     assert np.median(err) <= 0.01
     assert p95 == pytest.approx(p95_true, abs=0.02)
     assert res.traits["plausible_height_pct"][0] >= 90.0
@@ -154,14 +154,14 @@ def test_leaf_angle_on_simulator(sim_run):
     )
     assert abs(ex.mean_deg - ex_truth) <= 5.0
     # on exact points side-by-side windows agree on the inclination (measured 0.74, stereo
-    # 0.19-0.20): the agreement separates measured leaf shape from noise
+    # 0.21-0.23): the agreement separates measured leaf shape from noise
     assert ex.agreement >= 0.6 and ex.agreement >= a.agreement + 0.3
     # Stereo depth, issue #4's 5° bound: met numerically, NOT as a measurement. Least squares
     # along the viewing rays (errors lie along the rays) replaced total least squares, which
-    # tilted the noisy fits towards vertical (60.9° / 61.7°); measured 46.6° vs 43.9° (sunny)
-    # and 46.3° vs 43.1° (overcast) at the same centres (+5.3 / +5.0° against the mean over
+    # tilted the noisy fits towards vertical (60.9° / 61.7°); measured 46.5° vs 44.4° (sunny)
+    # and 46.5° vs 43.2° (overcast) at the same centres (+5.3 / +5.0° against the mean over
     # all visible leaf pixels, 41.3°). But the estimate is noise-dominated: side-by-side fits
-    # agree little (0.19 / 0.20 against 0.74 on exact points, flagged in qc) and, binned by
+    # agree little (0.21 / 0.23 against 0.74 on exact points, flagged in qc) and, binned by
     # the true angle at the centres, it moves from 43° to 51° while the truth goes from 10°
     # to 70° (docs/stereo.md): its closeness to the truth's mean is not evidence of accuracy.
     assert abs(a.mean_deg - truth_at) <= 5.0

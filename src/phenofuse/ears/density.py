@@ -16,7 +16,14 @@ import numpy as np
 
 from phenofuse.ears.params import EarParams
 
-__all__ = ["EarDensity", "ear_density", "ear_top_depth", "footprint_m2"]
+__all__ = [
+    "EarDensity",
+    "ear_density",
+    "ear_top_depth",
+    "footprint_m2",
+    "ground_sampling_mm",
+    "resolution_check",
+]
 
 
 def footprint_m2(distance_m: float, hfov_deg: float, vfov_deg: float) -> float:
@@ -39,6 +46,53 @@ def footprint_m2(distance_m: float, hfov_deg: float, vfov_deg: float) -> float:
         * distance_m**2
         * math.tan(math.radians(hfov_deg) / 2)
         * math.tan(math.radians(vfov_deg) / 2)
+    )
+
+
+def ground_sampling_mm(width_px: int, hfov_deg: float, distance_m: float) -> float:
+    """Ground sampling distance of a nadir pinhole camera at ``distance_m`` (mm per pixel).
+
+    ``2 d tan(HFOV / 2) / width``: the thesis RGB camera (2560 px, 44.3°) samples
+    0.45 mm at 1.4 m.
+    """
+    return 2000.0 * distance_m * math.tan(math.radians(hfov_deg) / 2) / width_px
+
+
+def resolution_check(
+    width_px: int,
+    hfov_deg: float,
+    params: EarParams,
+    depth: np.ndarray | None = None,
+) -> tuple[float, float, str | None]:
+    """Whether an RGB image is fine enough for the ear detector.
+
+    The distance is the median plausible depth of the image (``depth_range_m``) when a
+    depth map is given, else ``default_ear_distance_m``.
+
+    Returns
+    -------
+    tuple
+        ``(ground sampling mm/px, distance m, message)``; ``message`` is None when the
+        image may be detected on, else says why not and what to do.
+    """
+    d = params.default_ear_distance_m
+    if depth is not None:
+        z = np.asarray(depth, dtype=float)
+        lo, hi = params.depth_range_m
+        z = z[np.isfinite(z) & (z >= lo) & (z <= hi)]
+        if z.size >= params.min_depth_pixels:
+            d = float(np.median(z))
+    gsd = ground_sampling_mm(width_px, hfov_deg, d)
+    limit = params.max_ground_sampling_mm
+    if limit is None or gsd <= limit:
+        return gsd, d, None
+    return (
+        gsd,
+        d,
+        f"the RGB image samples {gsd:.2f} mm per pixel at {d:.2f} m, coarser than "
+        f"[ears] max_ground_sampling_mm = {limit:g}: the detector would see ears a few "
+        "pixels wide and report leaves as ears, so no ears are counted (use a full- or "
+        "half-resolution RGB image, or raise the limit for a model trained at that scale)",
     )
 
 

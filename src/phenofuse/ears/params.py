@@ -241,6 +241,16 @@ class EarParams(Section):
         ge=0,
     )
 
+    max_ground_sampling_mm: float | None = field(
+        1.0,
+        description="Coarsest RGB ground sampling (mm per image pixel at the canopy distance) "
+        "the detector runs on; coarser captures are not detected on (qc "
+        "ear_resolution_too_low) because upsampled ears a few pixels wide are not what the "
+        "model learned (the bundled model: 0.3-0.6 mm, docs/models/ears.md). None = no limit",
+        unit="mm",
+        gt=0,
+    )
+
     # Density (Eq. 9) ----------------------------------------------------------------------
     ear_depth_offset_m: float = field(
         0.05,

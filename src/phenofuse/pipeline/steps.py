@@ -19,6 +19,7 @@ import pandas as pd
 from phenofuse.calibrate.cli_ddtm import load_ddtm
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
 from phenofuse.ears import EarModelError, EarParams, ears_capture, make_detector
+from phenofuse.ears.density import resolution_check
 from phenofuse.ears.params import resolve_model_path
 from phenofuse.geometry import rig_cameras
 from phenofuse.io.images import InputError
@@ -444,6 +445,9 @@ def ears_step(ctx: StepContext) -> StepOutput:
         raise InputError("ear_model", str(exc)) from exc
     depth = ctx.product(f"{name}/depth") if ctx.has_product(f"{name}/depth") else None
     hfov, vfov = cam.fov_deg
+    _, _, too_coarse = resolution_check(rgb.shape[1], hfov, p, depth)
+    if too_coarse:
+        raise StepSkipped("ear_resolution_too_low", f"{name}: {too_coarse}")
     res = ears_capture(
         rgb, detector, p, depth, hfov_deg=hfov, vfov_deg=vfov, bit_depth=cam.bit_depth
     )
