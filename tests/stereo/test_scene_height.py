@@ -108,3 +108,20 @@ def test_no_filling_leaves_gaps_that_filling_closes(yun_result, thesis_scene):
         np.isfinite(raw.disparity.raw), np.isfinite(yun_result.disparity.raw)
     )
     assert raw.traits["plausible_height_pct"][0] <= yun_result.traits["plausible_height_pct"][0]
+
+
+def test_closed_canopy_falls_back_to_the_nominal_ground_distance(thesis_scene):
+    """No soil visible (here: every pixel declared plant): the ground is the platform's
+    nominal distance when one is configured (flagged), else the deepest depths (flagged)."""
+    s = thesis_scene
+    closed = np.ones(s["labels"].shape, bool)
+    pair = (s["left"], s["right"], s["left_cam"], s["right_cam"])
+    r = stereo_capture(*pair, StereoParams(fill="none", ground_fallback_distance_m=1.6), closed)
+    assert r.ground_method == "nominal" and r.ground_distance_m == 1.6
+    assert "ground_distance:nominal" in r.qc
+    r = stereo_capture(*pair, StereoParams(fill="none"), closed)
+    assert r.ground_method == "depth_p99" and "ground_distance:depth_p99" in r.qc
+    # soil visible: the soil estimate wins over the nominal distance
+    r = stereo_capture(*pair[:4], StereoParams(fill="none", ground_fallback_distance_m=1.5))
+    assert r.ground_method == "soil_mode"
+    assert r.ground_distance_m == pytest.approx(s["ground"], abs=0.005)

@@ -230,6 +230,9 @@ def write_common(out: Path, p: SimulationParams, rig_dict: dict, extra_paths: di
             "panel": "panel.toml",
             **extra_paths,
         },
+        # the rig's mounting height above the mean soil: the ground distance of the stereo
+        # step once the canopy hides the soil (a real platform's nominal height)
+        "stereo": {"ground_fallback_distance_m": float(p.scene.camera_height_m)},
     }
     _write_toml(out / "campaign.toml", camp)
     CampaignConfig.load(out / "campaign.toml")

@@ -44,7 +44,8 @@ class StereoResult:
     ground_distance_m : float
         Camera-ground distance used (m).
     ground_method : str
-        ``"config"``, ``"soil_mode"`` or ``"depth_p<percentile>"``.
+        ``"config"``, ``"soil_mode"``, ``"nominal"`` (too little soil:
+        ``ground_fallback_distance_m``) or ``"depth_p<percentile>"``.
     plant_mask_source : str
         ``"given"``, ``"exr"`` (RGB Excess Red, fixed threshold), ``"exr_otsu"`` (adaptive
         threshold) or ``"none"`` (every pixel).
@@ -199,6 +200,8 @@ def stereo_capture(
             params.ground_mode_bin_m,
             params.ground_mode_min_share,
         )
+        if method != "soil_mode" and params.ground_fallback_distance_m is not None:
+            ground, method = float(params.ground_fallback_distance_m), "nominal"
         if method != "soil_mode":
             qc.append(f"ground_distance:{method}")
     height = height_map(depth, ground)

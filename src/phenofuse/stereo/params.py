@@ -226,6 +226,16 @@ class StereoParams(Section):
         gt=0,
         le=1,
     )
+    ground_fallback_distance_m: float | None = field(
+        None,
+        description="Camera-ground distance used when too little soil is visible (closed "
+        "canopies from heading on), e.g. the platform's nominal mounting height; flagged "
+        "ground_distance:nominal. None = the ground_fallback_percentile of all depths (in a "
+        "closed canopy the deepest stereo depths are mismatches: heights off by 0.1-0.5 m "
+        "on the simulator at BBCH 65)",
+        unit="m",
+        gt=0,
+    )
     ground_fallback_percentile: float = field(
         99.0,
         description="Percentile of all valid depths used as ground distance when too little soil "
