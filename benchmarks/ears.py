@@ -1,7 +1,7 @@
 """Benchmark: the bundled ear model (EarNet, ONNX) — speed and accuracy, in one run.
 
 1. Speed: one simulated 2560 x 2048 capture through the whole ear stage (four thesis tiles,
-   onnxruntime on the CPU provider with 2 threads, merge, GrabCut masks, junction fill,
+   onnxruntime on the CPU provider with 2 threads, merge, Otsu masks, junction fill,
    count correction, density), median of repeats, with the ratio against a baseline run in
    the same process (sorting one 1280 x 1024 float32 image) so numbers compare across
    machines. Target: <= 2 s per capture on 2 cores.
@@ -102,9 +102,9 @@ def main() -> None:
 
     sim = {}
     for key, merge, seg in (
-        ("nms+grabcut", "nms", "grabcut"),
-        ("wbf+grabcut", "wbf", "grabcut"),
         ("nms+otsu", "nms", "otsu"),
+        ("wbf+otsu", "wbf", "otsu"),
+        ("nms+grabcut", "nms", "grabcut"),
     ):
         p = EarParams(threads=THREADS, merge_method=merge, segment_method=seg)
         t0 = time.perf_counter()
@@ -122,8 +122,8 @@ def main() -> None:
             f"{o['count_error_mean_abs']:9.3f} {o['mask_f1']:8.3f} "
             f"{o['density_error_mean_abs']:11.3f} {r['seconds_per_capture']:9.2f}"
         )
-    print(f"\n{'image (nms+grabcut)':40s} {'F1':>6s} {'count':>6s} {'truth':>6s} {'dens.err':>8s}")
-    for r in sim["nms+grabcut"]["images"]:
+    print(f"\n{'image (nms+otsu)':40s} {'F1':>6s} {'count':>6s} {'truth':>6s} {'dens.err':>8s}")
+    for r in sim["nms+otsu"]["images"]:
         print(
             f"{r['name']:40s} {r['f1']:6.3f} {r['count']:6d} {r['true_count']:6d} "
             f"{r['density_error']:8.3f}"

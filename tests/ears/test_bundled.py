@@ -59,7 +59,7 @@ def test_simulated_boxes_and_counts(simulated):
 
 
 def test_simulated_masks_and_density(simulated):
-    assert simulated["overall"]["mask_f1"] >= 0.18  # measured 0.24 (GrabCut, most rejected)
+    assert simulated["overall"]["mask_f1"] >= 0.45  # measured 0.50 (Otsu on L; GrabCut 0.20)
     for r in simulated["images"]:
         assert r["distance_source"] == "stereo"
         assert abs(r["density_error"]) <= 0.40, r  # measured -12 % / -33 %

@@ -78,16 +78,18 @@ def test_leaf_in_a_box_is_rejected():
     img = finish(img)
     box = np.array([60, 60, 140, 140, 0.6])
     # GrabCut learns the leaf as background from the margin it continues into: no mask
-    bm = segment_box(img, box, EarParams())
+    grabcut = EarParams(segment_method="grabcut")
+    bm = segment_box(img, box, grabcut)
     assert not bm.accepted and bm.reason in ("empty", "fill_low", "thin"), bm.quality
-    # Otsu (no context) does pick the leaf, and the thinness rule rejects it
-    bm = segment_box(img, box, EarParams(segment_method="otsu", segment_channel="exg_inv"))
-    assert bm.reason == "thin", bm.quality
+    # Otsu (no context, the default) does pick the leaf, and the thinness rule rejects it
+    for p in (EarParams(), EarParams(segment_method="otsu", segment_channel="exg_inv")):
+        bm = segment_box(img, box, p)
+        assert bm.reason == "thin", (p.segment_channel, bm.quality)
     # with an ear in the box as well, the mask is the ear
     img2 = img.astype(np.float32)
     truth = np.zeros((200, 200), np.uint8)
     draw_ear(img2, truth, (100, 100), (30, 14), 120)
-    bm = segment_box(finish(img2), box, EarParams())
+    bm = segment_box(finish(img2), box, grabcut)
     assert bm.accepted, bm.quality
     full = np.zeros((200, 200), bool)
     full[bm.y0 : bm.y0 + bm.mask.shape[0], bm.x0 : bm.x0 + bm.mask.shape[1]] = bm.mask
@@ -225,7 +227,7 @@ def test_grabcut_in_a_dense_cluster_uses_neighbour_boxes():
         draw_ear(img, truth, c, (16, 24), 0)
     img = finish(img)
     boxes = np.array([[x - 18, y - 26, x + 19, y + 27, 0.9] for x, y in centres], float)
-    res = segment_boxes(img, boxes, EarParams())
+    res = segment_boxes(img, boxes, EarParams(segment_method="grabcut"))
     assert all(b.accepted for b in res), [b.reason for b in res]
     full = np.zeros((300, 300), bool)
     for b in res:

@@ -169,9 +169,11 @@ class EarParams(Section):
 
     # Segmentation -----------------------------------------------------------------------
     segment_method: Literal["grabcut", "otsu"] = field(
-        "grabcut",
-        description="Class-agnostic mask inside each box: GrabCut (colour models, box as "
-        "initial foreground) or Otsu on segment_channel",
+        "otsu",
+        description="Class-agnostic mask inside each box: Otsu on segment_channel, or GrabCut "
+        "(colour models, box as initial foreground). Held-out simulated captures (BBCH 65 "
+        "clear, 80 overcast awned), pixel mask F1 with the rejection rule: Otsu on CIELAB L "
+        "0.50, GrabCut 0.20 (its masks fail the Fig. 20 rule)",
     )
     segment_channel: Literal["lab_l", "lab_b", "gray", "exg_inv"] = field(
         "lab_l",
