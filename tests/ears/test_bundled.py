@@ -5,15 +5,16 @@ Simulator: two full-resolution captures on seeds never rendered for training or 
 grain filling under overcast (awned), through the whole ear stage (thesis tiles, NMS, masks,
 junction fill, count correction, Eq. 9 with the true depth standing in for stereo).
 
-The bounds are REGRESSION FLOORS set from what model version 2 measures (docs/models/ears.md),
-with a margin for numerical differences between machines; they are NOT the bars of issue #7
-(box F1 >= 0.93, count and density error <= 5 %, mask F1 >= 0.86), which this model does not
-reach: measured box F1 0.79 / 0.49, count error -6.4 % / -27 %, density error -12 % / -33 %,
-mask F1 0.24. A better model must raise these floors. A vegetative canopy (no ears) must
-give (almost) no ears: version 1, trained without ear-free images, reported ~200.
+The bounds are REGRESSION FLOORS set from what model version 2 measured (version 3 is above
+them) (docs/models/ears.md), with a margin for numerical differences between machines; they
+are NOT the bars of issue #7 (box F1 >= 0.93, count and density error <= 5 %, mask F1 >=
+0.86), which this model does not reach: version 3 measures box F1 0.78 / 0.52, count error
+-4.5 % / -24 %, density error -16 % / -31 %, mask F1 0.50 (Otsu masks). A better model must
+raise these floors. A vegetative canopy (no ears) must give (almost) no ears: version 1,
+trained without ear-free images, reported ~200.
 
 Real: ``gwhd2021_sample`` is evaluation-only (never trained, tuned or selected on): measured
-F1 0.811 (60 TP, 11 FP, 17 FN of 77 heads), AP@0.5 0.75; floor 0.77.
+F1 0.795 (version 2: 0.811), AP@0.5 0.76; floor 0.77.
 """
 
 from __future__ import annotations
@@ -52,17 +53,17 @@ def test_bundled_model_ships_and_is_small():
 
 def test_simulated_boxes_and_counts(simulated):
     flowering, filling = simulated["images"]
-    assert simulated["overall"]["f1"] >= 0.58, simulated["images"]  # measured 0.634
-    assert flowering["f1"] >= 0.72  # measured 0.787
-    assert abs(flowering["count_error"]) <= 0.10  # measured -6.4 %
-    assert abs(filling["count_error"]) <= 0.33  # measured -27 % (awned, overcast)
+    assert simulated["overall"]["f1"] >= 0.58, simulated["images"]  # measured 0.648 (v2 0.634)
+    assert flowering["f1"] >= 0.72  # measured 0.783
+    assert abs(flowering["count_error"]) <= 0.10  # measured -4.5 %
+    assert abs(filling["count_error"]) <= 0.33  # measured -24 % (awned, overcast)
 
 
 def test_simulated_masks_and_density(simulated):
     assert simulated["overall"]["mask_f1"] >= 0.45  # measured 0.50 (Otsu on L; GrabCut 0.20)
     for r in simulated["images"]:
         assert r["distance_source"] == "stereo"
-        assert abs(r["density_error"]) <= 0.40, r  # measured -12 % / -33 %
+        assert abs(r["density_error"]) <= 0.40, r  # measured -16 % / -31 %
 
 
 def test_vegetative_canopy_has_no_ears(detector):
@@ -87,4 +88,4 @@ def test_gwhd2021_evaluation_only(detector, shared_data):
         folder, folder / "labels.csv", "gwhd", detector, EarParams(threads=2, tiling="none")
     )
     assert res["overall"]["n_truth"] == 77
-    assert res["overall"]["f1"] >= 0.77, res["overall"]  # measured 0.811
+    assert res["overall"]["f1"] >= 0.77, res["overall"]  # measured 0.795 (v2 0.811)
