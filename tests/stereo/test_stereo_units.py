@@ -260,3 +260,19 @@ def test_range_clamped_to_width_and_tiny_grid_rejected():
     with pytest.raises(StereoInputError) as exc:
         compute_disparity(left[:, :12], right[:, :12], StereoParams(block_size=5))
     assert exc.value.reason == "image_too_small"
+
+
+def test_height_descriptors_ignore_implausible_heights():
+    """A mismatch far behind the ground (height -5 m) on 1 pixel in 500 would pull the mean
+    down by 1 cm; with the ground known only plausible heights count."""
+    from phenofuse.stereo.descriptors import height_traits
+
+    h = np.full((50, 100), 0.2, np.float32)
+    h.flat[::500] = -5.0
+    plant = np.ones(h.shape, bool)
+    raw = height_traits(h, plant)
+    assert raw["height_mean"][0] == pytest.approx(0.2 - 5.2 / 500, abs=1e-4)
+    t = height_traits(h, plant, ground_distance_m=1.6)
+    assert t["height_mean"][0] == pytest.approx(0.2, abs=1e-6)
+    assert t["height_median"][0] == pytest.approx(0.2, abs=1e-6)
+    assert t["plausible_height_pct"][0] == pytest.approx(99.8)

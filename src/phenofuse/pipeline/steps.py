@@ -829,7 +829,7 @@ STEPS: tuple[Step, ...] = (
         sensors=(("stereo_left", "stereo_right"),),
         section="stereo",
         outputs=("<left>/depth", "<left>/height"),
-        version="1",
+        version="2",
         description="SGBM depth and height in the left RGB grid; height_*, leaf_angle_mean, "
         "plausible_height_pct, canopy_distance",
     ),
@@ -840,7 +840,7 @@ STEPS: tuple[Step, ...] = (
         uses=("stereo",),
         section="ears",
         outputs=("<rgb>/ears", "ears.json"),
-        version="1",
+        version="2",
         description="ear detection (ONNX), masks, ear_count, ear_density, ear_top_height",
     ),
     Step(
@@ -850,7 +850,7 @@ STEPS: tuple[Step, ...] = (
         uses=("stereo", "ears"),
         section="registration",
         outputs=("aligned_<sensor>", "depth", "height", "fused_mask"),
-        version="2",
+        version="3",
         description="every slave aligned on the 800-nm master, cropped to the common zone; "
         "depth/height in the master frame; the common eroded plant mask (fused_mask)",
     ),

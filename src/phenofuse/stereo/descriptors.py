@@ -61,7 +61,10 @@ class LeafAngles:
 
 
 def height_descriptors(
-    height: np.ndarray, plant_mask: np.ndarray, min_pixels: int = 1
+    height: np.ndarray,
+    plant_mask: np.ndarray,
+    min_pixels: int = 1,
+    valid_range_m: tuple[float, float] | None = None,
 ) -> dict[str, Trait]:
     """Median, p75, p95 and mean height of plant pixels with a height.
 
@@ -73,6 +76,11 @@ def height_descriptors(
         Boolean plant mask, same shape.
     min_pixels
         Fewest plant pixels with a height needed; fewer gives an empty dict.
+    valid_range_m
+        ``(low, high)``: only heights in this range count (the plausible range of
+        :func:`plausible_height_pct`). A stereo mismatch far behind the ground gives a
+        height of minus metres: the percentiles hardly move, but one such pixel in a
+        thousand moves the mean by centimetres. None: every finite height.
 
     Returns
     -------
@@ -81,6 +89,8 @@ def height_descriptors(
         "height_mean": ...}``.
     """
     v = np.asarray(height)[plant_mask & np.isfinite(height)]
+    if valid_range_m is not None:
+        v = v[(v >= valid_range_m[0]) & (v <= valid_range_m[1])]
     if v.size < max(1, min_pixels):
         return {}
     p50, p75, p95 = np.percentile(v, [50, 75, 95])
@@ -406,6 +416,10 @@ def height_traits(
 ) -> dict[str, Trait]:
     """Height traits of one capture (trait vocabulary of DESIGN.md).
 
+    With a known ground distance the height descriptors use the plausible heights only
+    (``[0, ground - plausible_min_distance_m]``, the pixels ``plausible_height_pct``
+    counts), so that stereo mismatches do not reach the mean.
+
     Parameters
     ----------
     height
@@ -429,8 +443,10 @@ def height_traits(
         Trait name -> (value, unit); traits that cannot be computed are absent.
     """
     plant_mask = np.asarray(plant_mask, bool)
-    out = height_descriptors(height, plant_mask, min_plant_pixels)
-    if ground_distance_m is not None and np.isfinite(ground_distance_m) and plant_mask.any():
+    known = ground_distance_m is not None and np.isfinite(ground_distance_m)
+    valid = (0.0, ground_distance_m - plausible_min_distance_m) if known else None
+    out = height_descriptors(height, plant_mask, min_plant_pixels, valid)
+    if known and plant_mask.any():
         pct = plausible_height_pct(height, plant_mask, ground_distance_m, plausible_min_distance_m)
         out["plausible_height_pct"] = (pct, "%")
     if depth is not None:
