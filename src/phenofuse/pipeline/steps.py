@@ -244,7 +244,8 @@ def stereo_step(ctx: StepContext) -> StepOutput:
     except StereoInputError as exc:
         raise InputError(f"stereo_{exc.reason}", str(exc)) from exc
     out = StepOutput()
-    out.qc.extend((q.split("->")[0] if "->" in q else q, q) for q in res.qc)
+    # the runner's ears step computes ear_top_height: no ear mask here is the normal case
+    out.qc.extend(_stereo_qc(q, p, res.ground_distance_m) for q in res.qc if q != "no_ear_mask")
     out.rasters[f"{left_name}/depth"] = res.depth
     out.rasters[f"{left_name}/height"] = res.height
     master = resolve_role("master", rig)
@@ -426,6 +427,37 @@ def register_step(ctx: StepContext) -> StepOutput:
         "slaves": slaves_meta,
     }
     return out
+
+
+def _stereo_qc(flag: str, p: StereoParams, ground_m: float) -> tuple[str, str]:
+    """(reason, message) of one stereo qc flag: the reason is the flag's code, the message
+    says what happened and what to do."""
+    code, _, value = flag.partition(":")
+    if code == "ground_distance" and value == "nominal":
+        return code, (
+            f"too little soil visible for the ground estimate: ground = [stereo] "
+            f"ground_fallback_distance_m ({ground_m:.3f} m)"
+        )
+    if code == "ground_distance":
+        return code, (
+            f"too little soil visible for the ground estimate: ground = {value} of all depths "
+            f"({ground_m:.3f} m), unreliable in a closed canopy; set [stereo] "
+            "ground_fallback_distance_m to the platform's nominal height"
+        )
+    if code == "leaf_angle_noise_dominated":
+        return code, (
+            f"neighbouring leaf-plane fits agree at {value} (< [stereo] "
+            f"leaf_angle_min_agreement = {p.leaf_angle_min_agreement:g}): leaf_angle_mean is "
+            "dominated by stereo noise"
+        )
+    messages = {
+        "leaf_angle_unavailable": "too few leaf pixels with depth for the leaf-plane fits",
+        "no_plant_mask": "no plant mask: every pixel counts as plant",
+        "too_few_plant_heights": "too few plant pixels with a height for the height traits",
+    }
+    if code in messages:
+        return code, messages[code]
+    return (flag.split("->")[0] if "->" in flag else flag), flag
 
 
 def ears_step(ctx: StepContext) -> StepOutput:
