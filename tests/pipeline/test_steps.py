@@ -14,6 +14,8 @@ def test_stereo_qc_flags_get_a_code_and_a_message():
     assert code == "ground_distance" and "depth_p99" in msg and "set [stereo]" in msg
     code, msg = _stereo_qc("leaf_angle_noise_dominated:0.21", p, 1.6)
     assert code == "leaf_angle_noise_dominated" and "agree at 0.21" in msg
+    code, msg = _stereo_qc("leaf_angle_noise_dominated:nan", p, 1.6)
+    assert code == "leaf_angle_noise_dominated" and msg.startswith("too few neighbouring")
     assert _stereo_qc("leaf_angle_unavailable", p, 1.6)[0] == "leaf_angle_unavailable"
     # flags without a message keep the former reason (value after '->' dropped)
     assert _stereo_qc("disparity_range_widened:96->128", p, 1.6) == (

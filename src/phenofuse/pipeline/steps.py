@@ -444,6 +444,11 @@ def _stereo_qc(flag: str, p: StereoParams, ground_m: float) -> tuple[str, str]:
             f"({ground_m:.3f} m), unreliable in a closed canopy; set [stereo] "
             "ground_fallback_distance_m to the platform's nominal height"
         )
+    if code == "leaf_angle_noise_dominated" and value == "nan":
+        return code, (
+            "too few neighbouring leaf-plane fits to tell leaf shape from stereo noise: "
+            "leaf_angle_mean may be noise"
+        )
     if code == "leaf_angle_noise_dominated":
         return code, (
             f"neighbouring leaf-plane fits agree at {value} (< [stereo] "
