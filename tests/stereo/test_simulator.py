@@ -196,3 +196,63 @@ def test_clamped_disparity_range_on_small_simulated_pair(sim_run):
     res = stereo_capture(small[0], small[1], cams["rgb_left"], cams["rgb_right"], p)
     assert "disparity_range_clamped:96->80" in res.qc
     assert res.depth.shape == (128, 160) and np.isfinite(res.depth).mean() > 0.5
+
+
+def test_heights_at_heading_with_the_nominal_ground(sim_cache):
+    """BBCH 65 (ears out, canopy closed, sunny): no usable soil, so the ground is the
+    platform's height (``ground_fallback_distance_m``, as the simulated campaigns set it).
+
+    The plant mask misses sunlit ears, which formed a false "soil" mode at 0.95 m (ground
+    1.6 m: median |dh| 646 mm) until the ground had to lie behind the plants. The issue #4
+    bars (1 cm median, 2 cm p95) are met on the vegetative canopy above, not at heading:
+    measured median |dh| 17.6 mm, p95 0.800 m vs 0.749 m (SGBM carries the upper leaves'
+    and ears' disparity into the gaps, docs/registration.md); floors with a small margin."""
+    import phenofuse.simulate as sim
+
+    h = hashlib.sha1()
+    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(f.read_bytes())
+    h.update(b"heading-65-sunny")
+    path = sim_cache / f"heading_{h.hexdigest()[:16]}.npz"
+    if not path.exists():
+        from phenofuse.simulate import simulate_capture
+
+        cap = simulate_capture(
+            stage_bbch=65.0, cloudiness=0.0, resolution_scale=1.0, seed=SEED,
+            sensors=["rgb_left", "rgb_right"], correspondence=False,
+        )  # fmt: skip
+        r = cap.renders["rgb_left"]
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(
+            tmp,
+            left=cap.images["rgb_left"],
+            right=cap.images["rgb_right"],
+            depth=r.depth.astype(np.float32),
+            labels=r.labels,
+            camera_height=np.float64(cap.scene.camera_height),
+            rig=np.array(json.dumps(cap.rig.model_dump(mode="json"))),
+        )
+        tmp.replace(path)
+    with np.load(path) as z:
+        cap = {k: z[k] for k in z.files}
+    cams = rig_cameras(RigConfig.model_validate(json.loads(str(cap["rig"]))))
+    H = float(cap["camera_height"])
+    res = stereo_capture(
+        cap["left"], cap["right"], cams["rgb_left"], cams["rgb_right"],
+        StereoParams(ground_fallback_distance_m=H),
+    )  # fmt: skip
+    truth_h = (H - cap["depth"]).astype(np.float32)
+    plant = np.isin(cap["labels"], PLANT + (3,))  # ears (3) are plant pixels too
+    evaluated = res.plant_mask & plant & np.isfinite(res.height)
+    err = np.abs(res.height - truth_h)[evaluated]
+    print(
+        f"heading: ground {res.ground_method} {res.ground_distance_m:.3f} m, median |dh| "
+        f"{1000 * np.median(err):.1f} mm, p95 {res.traits['height_p95'][0]:.3f} (truth "
+        f"{np.percentile(truth_h[evaluated], 95):.3f}), plausible "
+        f"{res.traits['plausible_height_pct'][0]:.1f} %"
+    )
+    assert res.ground_method == "nominal" and "ground_distance:nominal" in res.qc
+    assert np.median(err) <= 0.02
+    assert res.traits["height_p95"][0] == pytest.approx(
+        np.percentile(truth_h[evaluated], 95), abs=0.065
+    )

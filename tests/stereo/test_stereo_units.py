@@ -276,3 +276,18 @@ def test_height_descriptors_ignore_implausible_heights():
     assert t["height_mean"][0] == pytest.approx(0.2, abs=1e-6)
     assert t["height_median"][0] == pytest.approx(0.2, abs=1e-6)
     assert t["plausible_height_pct"][0] == pytest.approx(99.8)
+
+
+def test_a_soil_mode_in_front_of_the_plants_is_not_the_ground():
+    """Bright ears missed by the plant mask form a 'soil' mode inside the canopy: the ground
+    must lie behind (nearly) all plant depths."""
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.8, 1.3, (100, 100)).astype(np.float32)  # plants
+    soil = np.zeros(depth.shape, bool)
+    soil[:10] = True
+    depth[:10] = rng.normal(0.95, 0.002, (10, 100))  # "soil" at ear depth
+    g, method = estimate_ground_distance(depth, soil)
+    assert method == "depth_p99" and g > 1.25
+    depth[:10] = rng.normal(1.6, 0.002, (10, 100))  # real soil behind the plants
+    g, method = estimate_ground_distance(depth, soil)
+    assert method == "soil_mode" and g == pytest.approx(1.6, abs=0.003)

@@ -122,6 +122,7 @@ def estimate_ground_distance(
     fallback_percentile: float = 99.0,
     bin_m: float = 0.004,
     min_share: float = 0.05,
+    max_plant_behind: float = 0.1,
 ) -> tuple[float, str]:
     """Camera-ground distance from the depth of visible soil.
 
@@ -144,6 +145,11 @@ def estimate_ground_distance(
         Percentile of all valid depths used otherwise (the deepest surfaces seen).
     bin_m, min_share
         Histogram bin (m) and smallest relative height of the deepest mode.
+    max_plant_behind
+        The ground lies behind the plants: a soil mode with more than this share of the
+        other (plant) pixels' depths beyond it (by more than 2 bins) is not the ground (in a
+        closed canopy, bright ears or sunlit leaves that the plant mask misses form a
+        "soil" mode inside the canopy), and the fallback is used.
 
     Returns
     -------
@@ -159,7 +165,13 @@ def estimate_ground_distance(
         if soil.size >= min_soil_fraction * depth.size and soil.size:
             g = deepest_mode(soil, bin_m, min_share)
             support = np.count_nonzero(np.abs(soil - g) <= 2 * bin_m)
-            if np.isfinite(g) and support >= min_soil_fraction * depth.size:
+            plant = np.asarray(depth)[finite & ~soil_mask]
+            behind = np.mean(plant > g + 2 * bin_m) if plant.size else 0.0
+            if (
+                np.isfinite(g)
+                and support >= min_soil_fraction * depth.size
+                and behind <= max_plant_behind
+            ):
                 return g, "soil_mode"
     if not finite.any():
         return float("nan"), "unavailable"
