@@ -14,7 +14,8 @@ from phenofuse.simulate import simulate_campaign
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Simulate the ``small`` preset into the given folder (default ``demo``) and run it."""
+    """Simulate the ``small`` preset (RGB pair at half size) into the given folder (default
+    ``demo``) and run it."""
     argv = sys.argv[1:] if argv is None else argv
     folder = Path(argv[0] if argv else "demo").resolve()
     console = Console(stderr=True)
@@ -22,7 +23,9 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(folder)
     console.print(f"simulating a small trial (2 plots x 2 dates x 2 captures) into {folder} ...")
     t0 = time.perf_counter()
-    campaign = simulate_campaign(folder, preset="small", seed=0)
+    # RGB at half size (1280 x 1024): the ear detector needs <= 1 mm per pixel, the quarter
+    # size of the other cameras samples 1.8 mm (docs/models/ears.md)
+    campaign = simulate_campaign(folder, preset="small", seed=0, sensor__rgb_resolution_scale=0.5)
     console.print(f"simulated in {time.perf_counter() - t0:.0f} s; running the pipeline")
     summary = run_campaign(campaign, console=console)
     out = summary.output_dir

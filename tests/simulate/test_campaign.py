@@ -146,3 +146,18 @@ def test_crop_model_responds_to_treatments():
         > crop_state(late, (60, 60, 60), "32-39-65").lesion_cover
     )
     assert crop_state(tt_from_bbch(30), (60, 60, 60)).ear_density == 0
+
+
+def test_rgb_cameras_can_have_their_own_resolution():
+    """The demo renders the RGB pair at half size (ears need <= 1 mm per pixel) and the
+    other cameras at quarter size."""
+    from phenofuse.simulate.rig import thesis_rig_dict
+
+    rig = thesis_rig_dict(0.25, rgb_scale=0.5)["cameras"]
+    assert (rig["rgb_left"]["width"], rig["rgb_right"]["height"]) == (1280, 1024)
+    assert (rig["ms800"]["width"], rig["thermal"]["width"]) == (320, 160)
+    # same field of view: the focal length scales with the size
+    assert rig["rgb_left"]["fx"] == pytest.approx(
+        2 * thesis_rig_dict(0.25)["cameras"]["rgb_left"]["fx"]
+    )
+    assert thesis_rig_dict(0.25, rgb_scale=None) == thesis_rig_dict(0.25)

@@ -94,6 +94,7 @@ def simulate_capture(
     camp = p.campaign
     rig = thesis_rig(
         resolution_scale,
+        rgb_scale=p.sensor.rgb_resolution_scale,
         distortion_k1=p.sensor.distortion_k1 if p.sensor.distortion else 0.0,
         response_model=p.sensor.response_model,
         polynomial_c2_ratio=p.sensor.polynomial_c2_ratio,

@@ -203,6 +203,7 @@ def simulate_campaign(
 def _rig(p: SimulationParams) -> dict:
     return thesis_rig_dict(
         p.sensor.resolution_scale,
+        rgb_scale=p.sensor.rgb_resolution_scale,
         distortion_k1=p.sensor.distortion_k1 if p.sensor.distortion else 0.0,
         response_model=p.sensor.response_model,
         polynomial_c2_ratio=p.sensor.polynomial_c2_ratio,

@@ -123,6 +123,13 @@ class SensorParams(Section):
     resolution_scale: float = field(
         1.0, description="Scale of width, height, fx, fy, cx, cy of every camera", gt=0, le=1
     )
+    rgb_resolution_scale: float | None = field(
+        None,
+        description="Resolution scale of the two RGB cameras alone (the ear detector needs "
+        "<= 1 mm per pixel: 0.5 or more); None = resolution_scale",
+        gt=0,
+        le=1,
+    )
     response_model: str = field(
         "linear", description="Camera response written to rig.toml: 'linear' or 'polynomial'"
     )

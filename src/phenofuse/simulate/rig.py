@@ -125,6 +125,7 @@ def thesis_rig_dict(
     response_model: str = "linear",
     polynomial_c2_ratio: float = -0.15,
     sensors: list[str] | None = None,
+    rgb_scale: float | None = None,
 ) -> dict:
     """``rig.toml`` content of the thesis rig.
 
@@ -132,6 +133,8 @@ def thesis_rig_dict(
     ----------
     scale
         Resolution scale: width, height, fx, fy, cx, cy are multiplied by it.
+    rgb_scale
+        Resolution scale of the RGB cameras alone; None = ``scale``.
     distortion_k1
         Radial k1 of every camera (0 = no distortion).
     response_model
@@ -145,8 +148,9 @@ def thesis_rig_dict(
     for name, (kind, w, h, bits, hfov, vfov, band, bw, pos, rot) in THESIS_CAMERAS.items():
         if sensors is not None and name not in sensors:
             continue
-        W = max(int(round(w * scale)), 8)
-        Hh = max(int(round(h * scale)), 8)
+        k = rgb_scale if kind == "rgb" and rgb_scale is not None else scale
+        W = max(int(round(w * k)), 8)
+        Hh = max(int(round(h * k)), 8)
         sx, sy = W / w, Hh / h
         fx = w / 2 / np.tan(np.radians(hfov) / 2) * sx
         fy = h / 2 / np.tan(np.radians(vfov) / 2) * sy
