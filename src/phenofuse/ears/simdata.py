@@ -139,6 +139,7 @@ def simulated_ear_images(
     """Render one RGB camera per condition and yield the image with its ear truth."""
     from phenofuse.simulate import simulate_capture
     from phenofuse.simulate.params import SimulationParams
+    from phenofuse.simulate.truth import ear_centre_depths
 
     for c in conditions:
         p = SimulationParams()
@@ -157,18 +158,7 @@ def simulated_ear_images(
         lab = np.isin(r.ear_id, ids)
         depth = float(np.median(r.depth[lab])) if lab.any() else float("nan")
         cam = PinholeCamera.from_config(camera, cap.rig.cameras[camera])
-        centres = 0.5 * (cap.scene.ear_base + cap.scene.ear_tip)
-        if len(centres):
-            xy = cam.project(centres, distort=False)
-            inside = (
-                (xy[:, 0] >= -0.5)
-                & (xy[:, 1] >= -0.5)
-                & (xy[:, 0] < cam.width - 0.5)
-                & (xy[:, 1] < cam.height - 0.5)
-            )
-            zc = cam.to_camera(centres[inside])[:, 2]
-        else:
-            inside, zc = np.zeros(0, bool), np.zeros(0)
+        zc = ear_centre_depths(cap.scene, cam)
         name = (
             f"sim{c['seed']:05d}_bbch{c['stage_bbch']:.0f}_c{c['cloudiness']:.2f}"
             f"{'_awned' if c.get('awns') else ''}"
@@ -180,7 +170,7 @@ def simulated_ear_images(
             ignore=ignore,
             ear_mask=r.ear_id >= 0,
             ear_depth_m=depth,
-            in_frame=int(inside.sum()),
+            in_frame=len(zc),
             centre_depth_m=float(np.median(zc)) if len(zc) else float("nan"),
             depth=r.depth.astype(np.float32),
             conditions={**c, "resolution_scale": resolution_scale},

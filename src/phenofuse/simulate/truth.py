@@ -41,6 +41,22 @@ def instance_boxes(ids: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
     return cnt, x0, y0, x1, y1
 
 
+def ear_centre_depths(scene: sc.Scene, cam: PinholeCamera) -> np.ndarray:
+    """Camera-frame depths (m) of the ears whose rachis centre projects inside the image,
+    hidden ones included (the truth of ear counts and densities per frame)."""
+    if not len(scene.ear_base):
+        return np.zeros(0)
+    centres = 0.5 * (scene.ear_base + scene.ear_tip)
+    xy = cam.project(centres, distort=False)
+    inside = (
+        (xy[:, 0] >= -0.5)
+        & (xy[:, 1] >= -0.5)
+        & (xy[:, 0] < cam.width - 0.5)
+        & (xy[:, 1] < cam.height - 0.5)
+    )
+    return cam.to_camera(centres[inside])[:, 2]
+
+
 def ears_truth(cap: CaptureResult, min_pixels: int = 5) -> list[dict]:
     """Every ear of the scene: 3-D rachis, top height, and per camera its visible box.
 
@@ -184,19 +200,12 @@ def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
     out["ear_count_visible"] = len(vis)
     cam = PinholeCamera.from_config(master, rig.cameras[master])
     if len(cap.scene.ear_base):
-        centres = 0.5 * (cap.scene.ear_base + cap.scene.ear_tip)
-        xy = cam.project(centres, distort=False)
-        inside = (
-            (xy[:, 0] >= -0.5)
-            & (xy[:, 1] >= -0.5)
-            & (xy[:, 0] < cam.width - 0.5)
-            & (xy[:, 1] < cam.height - 0.5)
-        )
-        z = float(np.median(cam.to_camera(centres[inside])[:, 2])) if inside.any() else H
+        zc = ear_centre_depths(cap.scene, cam)
+        z = float(np.median(zc)) if len(zc) else H
         fx, fy = cam.K[0, 0], cam.K[1, 1]
         area = (cam.width / fx) * (cam.height / fy) * z**2
-        out["ear_count_in_frame"] = int(inside.sum())
-        out["ear_density_frame_m2"] = float(inside.sum() / area)
+        out["ear_count_in_frame"] = len(zc)
+        out["ear_density_frame_m2"] = float(len(zc) / area)
     else:
         out["ear_count_in_frame"] = 0
         out["ear_density_frame_m2"] = 0.0
