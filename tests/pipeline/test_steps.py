@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 from phenofuse.pipeline.steps import _stereo_qc
-from phenofuse.stereo.params import StereoParams
 
 
 def test_stereo_qc_flags_get_a_code_and_a_message():
-    p = StereoParams()
+    p = 0.4  # [stereo] leaf_angle_min_agreement
     code, msg = _stereo_qc("ground_distance:nominal", p, 1.6)
     assert code == "ground_distance" and "ground_fallback_distance_m (1.600 m)" in msg
     code, msg = _stereo_qc("ground_distance:depth_p99", p, 1.74)

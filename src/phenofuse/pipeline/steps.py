@@ -245,7 +245,10 @@ def stereo_step(ctx: StepContext) -> StepOutput:
         raise InputError(f"stereo_{exc.reason}", str(exc)) from exc
     out = StepOutput()
     # the runner's ears step computes ear_top_height: no ear mask here is the normal case
-    out.qc.extend(_stereo_qc(q, p, res.ground_distance_m) for q in res.qc if q != "no_ear_mask")
+    min_agree = p.leaf_angle_min_agreement
+    out.qc.extend(
+        _stereo_qc(q, min_agree, res.ground_distance_m) for q in res.qc if q != "no_ear_mask"
+    )
     out.rasters[f"{left_name}/depth"] = res.depth
     out.rasters[f"{left_name}/height"] = res.height
     master = resolve_role("master", rig)
@@ -429,9 +432,10 @@ def register_step(ctx: StepContext) -> StepOutput:
     return out
 
 
-def _stereo_qc(flag: str, p: StereoParams, ground_m: float) -> tuple[str, str]:
+def _stereo_qc(flag: str, min_agreement: float, ground_m: float) -> tuple[str, str]:
     """(reason, message) of one stereo qc flag: the reason is the flag's code, the message
-    says what happened and what to do."""
+    says what happened and what to do (``min_agreement``: ``[stereo]
+    leaf_angle_min_agreement``; ``ground_m``: the ground distance used, m)."""
     code, _, value = flag.partition(":")
     if code == "ground_distance" and value == "nominal":
         return code, (
@@ -452,7 +456,7 @@ def _stereo_qc(flag: str, p: StereoParams, ground_m: float) -> tuple[str, str]:
     if code == "leaf_angle_noise_dominated":
         return code, (
             f"neighbouring leaf-plane fits agree at {value} (< [stereo] "
-            f"leaf_angle_min_agreement = {p.leaf_angle_min_agreement:g}): leaf_angle_mean is "
+            f"leaf_angle_min_agreement = {min_agreement:g}): leaf_angle_mean is "
             "dominated by stereo noise"
         )
     messages = {
