@@ -31,7 +31,6 @@ Note: the coefficients are relative to the ILS calibration. A recorded spectrum 
 from __future__ import annotations
 
 import glob as globlib
-import shutil
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,6 @@ from typing import Annotated, Literal
 
 import pandas as pd
 import tifffile
-import tomli_w
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -51,8 +49,8 @@ from phenofuse.calibrate.response import (
     calibrate_camera,
     response_figure,
 )
+from phenofuse.calibrate.rigfile import write_rig_toml
 from phenofuse.config import PanelConfig, RigConfig
-from phenofuse.io.images import write_text
 from phenofuse.io.spectra import Spectrum, SpectrumError, read_filter_curve, read_ils_spectrum
 
 __all__ = ["ImageRecord", "list_images", "response", "update_rig_toml"]
@@ -222,11 +220,7 @@ def update_rig_toml(
         cam = data["cameras"][name]
         cam["response_model"] = model
         cam["response_coefficients"] = [float(c) for c in fit.curve.coefficients]
-    RigConfig.model_validate(data)
-    backup = rig_path.with_name(rig_path.name + ".bak")
-    shutil.copy2(rig_path, backup)
-    write_text(rig_path, tomli_w.dumps(data))
-    return backup
+    return write_rig_toml(rig_path, data)
 
 
 def _fail(message: str) -> typer.Exit:

@@ -30,16 +30,11 @@ from __future__ import annotations
 
 import glob as globmod
 import math
-import os
-import shutil
-import tempfile
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal
 
-import numpy as np
 import typer
 
 from phenofuse.calibrate.intrinsics import (
@@ -48,6 +43,12 @@ from phenofuse.calibrate.intrinsics import (
     StereoCalibrationResult,
     calibrate_intrinsics,
     calibrate_stereo,
+)
+from phenofuse.calibrate.rigfile import (
+    camera_table,
+    load_rig_toml,
+    read_target_image,
+    write_rig_toml,
 )
 from phenofuse.calibrate.targets import ChessboardTarget, DiskTarget, Target
 
@@ -126,30 +127,6 @@ def pair_images(
     return [(k, lk[k], rk[k]) for k in sorted(lk)]
 
 
-def _read(path: Path) -> np.ndarray:
-    from phenofuse.io.images import InputError, read_image
-
-    try:
-        if path.suffix.lower() in (".tif", ".tiff"):
-            img = read_image(path, path.stem)
-        else:
-            import cv2
-
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                raise CalibrationError("unreadable", f"{path}: not a readable image")
-            if img.ndim == 3:
-                img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2RGB)
-    except InputError as exc:
-        raise CalibrationError("unreadable", exc.message) from exc
-    a = np.asarray(img)
-    if a.size == 0 or float(np.nanmax(a)) <= float(np.nanmin(a)):
-        raise CalibrationError(
-            "blank_image", f"{path.name} holds a single value (lens cap? all-black frame)"
-        )
-    return a
-
-
 def make_target(
     target: Literal["chessboard", "disks"],
     rows: int | None = None,
@@ -168,23 +145,6 @@ def make_target(
 
 
 # ------------------------------------------------------------------------------ rig.toml
-def _load_toml(path: Path) -> dict:
-    if not path.is_file():
-        raise CalibrationError("missing_rig", f"{path}: rig.toml not found")
-    with path.open("rb") as f:
-        return tomllib.load(f)
-
-
-def _camera_table(rig: dict, name: str, path: Path) -> dict:
-    cams = rig.get("cameras", {})
-    if name not in cams:
-        raise CalibrationError(
-            "unknown_camera",
-            f"camera {name!r} is not in {path} (cameras: {', '.join(cams) or 'none'})",
-        )
-    return cams[name]
-
-
 def _with_fov(table: dict, fields: dict) -> dict:
     out = {**table, **fields}
     if "hfov_deg" in table:
@@ -192,33 +152,6 @@ def _with_fov(table: dict, fields: dict) -> dict:
     if "vfov_deg" in table:
         out["vfov_deg"] = math.degrees(2 * math.atan(fields["height"] / 2 / fields["fy"]))
     return out
-
-
-def write_rig_toml(path: Path, rig: dict) -> Path | None:
-    """Write ``rig`` to ``path`` atomically with ``tomli_w``; the old file is copied to
-    ``<path>.bak`` first. Returns the backup path (None when there was no old file).
-
-    The result is validated as a :class:`~phenofuse.config.RigConfig` before writing.
-    """
-    import tomli_w
-
-    from phenofuse.config import RigConfig
-
-    RigConfig.model_validate(rig)
-    path = Path(path)
-    backup = None
-    if path.exists():
-        backup = path.with_name(path.name + ".bak")
-        shutil.copy2(path, backup)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            tomli_w.dump(rig, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return backup
 
 
 # ------------------------------------------------------------------------------ runs
@@ -290,10 +223,10 @@ def intrinsics_files(
         ``blank_image``, ``size_mismatch``, ``too_few_images``.
     """
     rig_path = Path(rig_path)
-    rig = _load_toml(rig_path)
-    table = _camera_table(rig, camera, rig_path)
+    rig = load_rig_toml(rig_path)
+    table = camera_table(rig, camera, rig_path)
     files = resolve_images(images, camera)
-    arrays = [_read(f) for f in files]
+    arrays = [read_target_image(f) for f in files]
     names = [f.name for f in files]
     tgt = make_target(target, rows, cols, square_mm)
     pol = polarity
@@ -361,14 +294,14 @@ def stereo_files(
         As :func:`intrinsics_files`, plus ``missing_image`` (a view with one image only).
     """
     rig_path = Path(rig_path)
-    rig = _load_toml(rig_path)
+    rig = load_rig_toml(rig_path)
     st = rig.get("stereo", {}) or {}
     ln = left_camera or st.get("left", "rgb_left")
     rn = right_camera or st.get("right", "rgb_right")
-    lt, rt = _camera_table(rig, ln, rig_path), _camera_table(rig, rn, rig_path)
+    lt, rt = camera_table(rig, ln, rig_path), camera_table(rig, rn, rig_path)
     pairs = pair_images(resolve_images(left, ln), resolve_images(right, rn), ln, rn)
-    L = [_read(p[1]) for p in pairs]
-    R = [_read(p[2]) for p in pairs]
+    L = [read_target_image(p[1]) for p in pairs]
+    R = [read_target_image(p[2]) for p in pairs]
     for (key, lp, rp), a, b in zip(pairs, L, R, strict=True):
         if a.shape[:2] != b.shape[:2]:
             raise CalibrationError(

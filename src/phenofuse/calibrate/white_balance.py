@@ -22,14 +22,14 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from phenofuse.calibrate.cli_stereo import (
-    _camera_table,
-    _load_toml,
-    _read,
-    resolve_images,
+from phenofuse.calibrate.cli_stereo import resolve_images
+from phenofuse.calibrate.intrinsics import CalibrationError
+from phenofuse.calibrate.rigfile import (
+    camera_table,
+    load_rig_toml,
+    read_target_image,
     write_rig_toml,
 )
-from phenofuse.calibrate.intrinsics import CalibrationError
 
 #: Least share of the region's pixels that must be usable (not saturated, not black).
 MIN_USABLE = 0.5
@@ -112,8 +112,8 @@ def white_balance_files(
         those of :func:`card_gains` (naming the file).
     """
     rig_path = Path(rig_path)
-    rig = _load_toml(rig_path)
-    table = _camera_table(rig, camera, rig_path)
+    rig = load_rig_toml(rig_path)
+    table = camera_table(rig, camera, rig_path)
     if table.get("kind") != "rgb":
         raise CalibrationError(
             "not_rgb", f"camera {camera!r} in {rig_path} is {table.get('kind')!r}, not rgb"
@@ -123,7 +123,7 @@ def white_balance_files(
     per_image: dict[str, tuple[float, float, float]] = {}
     for f in resolve_images(images, camera):
         try:
-            per_image[f.name] = card_gains(_read(f), roi, full)
+            per_image[f.name] = card_gains(read_target_image(f), roi, full)
         except CalibrationError as exc:
             raise CalibrationError(exc.reason, f"{f}: {exc}") from exc
     gains = tuple(round(float(v), 4) for v in np.median(list(per_image.values()), axis=0))
