@@ -27,6 +27,7 @@ def test_stereo_qc_flags_get_a_code_and_a_message():
 def test_ears_qc_flags_get_a_code_and_a_message():
     code, msg = _ears_qc("ear_masks_rejected:2", 1.3)
     assert code == "ear_masks_rejected" and msg.startswith("2 detected ears") and "counted" in msg
+    assert _ears_qc("ear_masks_rejected:1", 1.3)[1].startswith("1 detected ear got no")
     code, msg = _ears_qc("ear_distance_default:no_stereo", 1.3)
     assert code == "ear_distance_default" and "no stereo depth" in msg and "1.3 m" in msg
     code, msg = _ears_qc("ear_bit_depth_guessed:12", 1.3)

@@ -505,8 +505,9 @@ def _ears_qc(flag: str, default_distance_m: float) -> tuple[str, str]:
     default_ear_distance_m``)."""
     code, _, value = flag.partition(":")
     if code == "ear_masks_rejected":
+        ears = "1 detected ear" if value == "1" else f"{value} detected ears"
         return code, (
-            f"{value} detected ears got no ear-like mask in their box (the Fig. 20 rejection "
+            f"{ears} got no ear-like mask in their box (the Fig. 20 rejection "
             "rule, [ears] min_fill ... max_centroid_offset): counted, but left out of the ear "
             "mask and ear_ratio"
         )
