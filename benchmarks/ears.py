@@ -1,7 +1,7 @@
 """Benchmark: the bundled ear model (EarNet, ONNX) — speed and accuracy, in one run.
 
 1. Speed: one simulated 2560 x 2048 capture through the whole ear stage (four thesis tiles,
-   onnxruntime on the CPU provider with 2 threads, merge, Otsu masks, junction fill,
+   onnxruntime on the CPU provider with 2 threads, merge, the model's masks, junction fill,
    count correction, density), median of repeats, with the ratio against a baseline run in
    the same process (sorting one 1280 x 1024 float32 image) so numbers compare across
    machines. Target: <= 2 s per capture on 2 cores.
@@ -9,11 +9,12 @@
    validation 5000-5007), heading -> maturity, clear / thin cloud / overcast, awned and
    awnless: box precision / recall / F1 at IoU 0.5 (barely visible ears are ignore
    regions), count error, pixel mask F1, ears per m² with the true depth map standing in for
-   stereo; NMS and WBF merging in the same run.
+   stereo; NMS and WBF merging, and the model's masks against Otsu's, in the same run.
 3. Real images: ``gwhd2021_sample`` (EVALUATION ONLY: never trained, tuned or selected on)
    and ``gwhd2020_kaggle_sample`` (in the training set: a sanity check), F1 and AP@0.5.
 
-Run: ``.venv/bin/python benchmarks/ears.py [--captures 6] [--repeats 3] [--json out.json]``
+Run: ``.venv/bin/python benchmarks/ears.py [--captures 6] [--repeats 3] [--json out.json]
+[--figure docs/img/ears_masks.jpg]``
 """
 
 from __future__ import annotations
@@ -67,11 +68,53 @@ def baseline(repeats: int) -> float:
     return timed(lambda: np.sort(a, axis=None), repeats)
 
 
+def figure(im, det, path: Path, window=(900, 600, 1900, 1400)) -> None:
+    """Side by side on a crop of a held-out capture: the truth (ear pixels, labelled boxes)
+    and the ear stage (the model's box masks, detected boxes), display gamma 0.5."""
+    import cv2
+
+    from phenofuse.ears.capture import to_uint8
+
+    res = ears_capture(
+        im.rgb,
+        det,
+        EarParams(threads=THREADS),
+        im.depth,
+        hfov_deg=HFOV,
+        vfov_deg=VFOV,
+        bit_depth=12,
+    )
+    u8, _ = to_uint8(im.rgb, 12)
+    base = np.clip(255 * (u8 / 255.0) ** 0.5, 0, 255).astype(np.uint8)
+    x0, y0, x1, y1 = window
+    panels = []
+    for mask, boxes, colour in (
+        (im.ear_mask, im.boxes, (255, 220, 0)),
+        (res.mask, res.boxes, (255, 60, 60)),
+    ):
+        a = base.copy()
+        a[mask] = (0.45 * a[mask] + 0.55 * np.array(colour)).astype(np.uint8)
+        for b in boxes:
+            cv2.rectangle(a, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), colour, 3)
+        panels.append(a[y0:y1, x0:x1])
+    gap = np.full((y1 - y0, 12, 3), 255, np.uint8)
+    out = np.concatenate([panels[0], gap, panels[1]], axis=1)
+    out = cv2.resize(out, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(path), cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
+    print(f"figure -> {path} ({im.name}: truth left, ear stage right)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--captures", type=int, default=6)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--figure",
+        type=Path,
+        default=None,
+        help="image file (docs/img/ears_masks.jpg): boxes and masks on a held-out crop",
+    )
     args = ap.parse_args()
 
     params = EarParams(threads=THREADS)
@@ -102,9 +145,9 @@ def main() -> None:
 
     sim = {}
     for key, merge, seg in (
+        ("nms+model", "nms", "model"),
+        ("wbf+model", "wbf", "model"),
         ("nms+otsu", "nms", "otsu"),
-        ("wbf+otsu", "wbf", "otsu"),
-        ("nms+grabcut", "nms", "grabcut"),
     ):
         p = EarParams(threads=THREADS, merge_method=merge, segment_method=seg)
         t0 = time.perf_counter()
@@ -122,8 +165,8 @@ def main() -> None:
             f"{o['count_error_mean_abs']:9.3f} {o['mask_f1']:8.3f} "
             f"{o['density_error_mean_abs']:11.3f} {r['seconds_per_capture']:9.2f}"
         )
-    print(f"\n{'image (nms+otsu)':40s} {'F1':>6s} {'count':>6s} {'truth':>6s} {'dens.err':>8s}")
-    for r in sim["nms+otsu"]["images"]:
+    print(f"\n{'image (nms+model)':40s} {'F1':>6s} {'count':>6s} {'truth':>6s} {'dens.err':>8s}")
+    for r in sim["nms+model"]["images"]:
         print(
             f"{r['name']:40s} {r['f1']:6.3f} {r['count']:6d} {r['true_count']:6d} "
             f"{r['density_error']:8.3f}"
@@ -154,6 +197,8 @@ def main() -> None:
             f"{r['ap50']:6.3f} {r['n_truth']:6d}"
         )
 
+    if args.figure:
+        figure(images[min(3, len(images) - 1)], det, args.figure)
     if args.json:
         args.json.write_text(
             json.dumps(

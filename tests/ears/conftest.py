@@ -13,11 +13,12 @@ from onnx import TensorProto, helper, numpy_helper
 from phenofuse.ears import EarDetector, EarParams
 
 
-def _model(nodes, inits, size, dynamic, out_shape, path: Path) -> Path:
+def _model(nodes, inits, size, dynamic, out_shape, path: Path, extra_outputs=()) -> Path:
     h, w = ("h", "w") if dynamic else (size[1], size[0])
     inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, h, w])
     out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, out_shape)
-    graph = helper.make_graph(nodes, "tiny_yolo", [inp], [out], initializer=inits)
+    extra = [helper.make_tensor_value_info(n, TensorProto.FLOAT, sh) for n, sh in extra_outputs]
+    graph = helper.make_graph(nodes, "tiny_yolo", [inp], [out, *extra], initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.checker.check_model(model)
@@ -35,6 +36,27 @@ def constant_model(path: Path, output: np.ndarray, size=(1024, 1024), dynamic=Fa
         helper.make_node("Add", ["const", "m0"], ["output0"]),
     ]
     return _model(nodes, [const, zero], size, dynamic, list(output.shape), path)
+
+
+def red_mask_model(path: Path, output: np.ndarray, size=(1024, 1024)) -> Path:
+    """:func:`constant_model` plus an ``ear_mask`` output: the red channel averaged over
+    4 x 4 cells, ``(1, 1, H/4, W/4)`` (EarNet's mask layout)."""
+    inits = [
+        numpy_helper.from_array(np.asarray(output, np.float32), "const"),
+        numpy_helper.from_array(np.zeros((), np.float32), "zero"),
+        numpy_helper.from_array(np.array([0], np.int64), "s0"),
+        numpy_helper.from_array(np.array([1], np.int64), "s1"),
+        numpy_helper.from_array(np.array([1], np.int64), "ax"),
+    ]
+    nodes = [
+        helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
+        helper.make_node("Mul", ["m", "zero"], ["m0"]),
+        helper.make_node("Add", ["const", "m0"], ["output0"]),
+        helper.make_node("Slice", ["images", "s0", "s1", "ax"], ["red"]),
+        helper.make_node("AveragePool", ["red"], ["ear_mask"], kernel_shape=[4, 4], strides=[4, 4]),
+    ]
+    mask_shape = [1, 1, size[1] // 4, size[0] // 4]
+    return _model(nodes, inits, size, False, list(output.shape), path, [("ear_mask", mask_shape)])
 
 
 def mean_red_model(path: Path, box_xywh, size=(1024, 1024), dynamic=False) -> Path:
@@ -76,8 +98,8 @@ class BlobDetector(EarDetector):
 
 @pytest.fixture
 def onnx_graphs():
-    """Builders of tiny ONNX models: ``constant_model``, ``mean_red_model``."""
-    return {"constant": constant_model, "mean_red": mean_red_model}
+    """Builders of tiny ONNX models: ``constant``, ``mean_red``, ``red_mask``."""
+    return {"constant": constant_model, "mean_red": mean_red_model, "red_mask": red_mask_model}
 
 
 @pytest.fixture

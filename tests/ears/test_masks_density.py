@@ -81,7 +81,8 @@ def test_leaf_in_a_box_is_rejected():
     grabcut = EarParams(segment_method="grabcut")
     bm = segment_box(img, box, grabcut)
     assert not bm.accepted and bm.reason in ("empty", "fill_low", "thin"), bm.quality
-    # Otsu (no context, the default) does pick the leaf, and the thinness rule rejects it
+    # Otsu (no context, the default without a mask model) does pick the leaf, and the
+    # thinness rule rejects it
     for p in (EarParams(), EarParams(segment_method="otsu", segment_channel="exg_inv")):
         bm = segment_box(img, box, p)
         assert bm.reason == "thin", (p.segment_channel, bm.quality)
@@ -94,6 +95,55 @@ def test_leaf_in_a_box_is_rejected():
     full = np.zeros((200, 200), bool)
     full[bm.y0 : bm.y0 + bm.mask.shape[0], bm.x0 : bm.x0 + bm.mask.shape[1]] = bm.mask
     assert iou(full, truth.astype(bool)) > 0.8
+
+
+def test_model_probability_masks_and_the_rejection_rule():
+    """With the detector's ear probability the mask is the box's pixels at or above
+    ``mask_threshold``; only the fill rules apply to it."""
+    truth = np.zeros((200, 200), np.uint8)
+    draw_ear(np.zeros((200, 200, 3), np.float32), truth, (100, 100), (30, 14), 120)
+    prob = cv2.GaussianBlur(truth.astype(np.float32), (0, 0), 2.0)
+    img = np.zeros((200, 200, 3), np.uint8)  # the pixels are not looked at
+    box = np.array([60, 60, 140, 140, 0.6])
+    half = EarParams(mask_threshold=0.5)  # the 0.5 contour of the blurred ear is its edge
+    bm = segment_box(img, box, half, prob=prob)
+    assert bm.accepted, bm.quality
+    full = np.zeros((200, 200), bool)
+    full[bm.y0 : bm.y0 + bm.mask.shape[0], bm.x0 : bm.x0 + bm.mask.shape[1]] = bm.mask
+    assert iou(full, truth.astype(bool)) > 0.9
+    # the shape rules are for class-agnostic masks: a thin strip of ear probability is kept,
+    # a box the model sees (almost) no ear in is rejected
+    strip = np.zeros((200, 200), np.uint8)
+    cv2.line(strip, (40, 160), (160, 40), 1, 9)
+    assert segment_box(img, box, EarParams(), prob=strip.astype(np.float32)).accepted
+    speck = np.zeros((200, 200), np.float32)
+    speck[98:103, 98:103] = 1.0
+    assert segment_box(img, box, EarParams(), prob=speck).reason == "fill_low"
+    # two ears in one box: both kept (Otsu keeps the largest part only)
+    two = prob.copy()
+    two[62:70, 62:70] = 1.0
+    both = segment_box(img, box, half, prob=two)
+    assert both.mask.sum() >= bm.mask.sum() + 60
+    # a stricter threshold shrinks the mask
+    tight = segment_box(img, box, EarParams(mask_threshold=0.9), prob=prob)
+    assert tight.mask.sum() < bm.mask.sum()
+    # 'model' without a probability map: a clear error; 'otsu' ignores a given map
+    from phenofuse.ears import segment_boxes
+
+    with pytest.raises(ValueError, match="segment_method = 'model'"):
+        segment_boxes(img, box[None], EarParams(segment_method="model"))
+    otsu = segment_boxes(img, box[None], EarParams(segment_method="otsu"), prob=prob)[0]
+    assert otsu.reason != "" or not np.array_equal(otsu.mask, bm.mask)
+
+
+def test_model_masks_need_a_model_with_a_mask_output(blob_detector):
+    from phenofuse.ears import EarModelError, ears_capture
+
+    img = np.zeros((64, 64, 3), np.uint8)
+    with pytest.raises(EarModelError, match="ear_mask"):
+        ears_capture(
+            img, blob_detector(), EarParams(segment_method="model"), hfov_deg=44.3, vfov_deg=33.6
+        )
 
 
 def test_rejection_rule_on_shapes():

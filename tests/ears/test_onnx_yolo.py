@@ -160,3 +160,26 @@ def test_decode_rejects_bad_shapes():
     with pytest.raises(ValueError, match="class_ids"):
         decode_yolo_output(np.zeros((1, 10, 6)), "yolov5", class_ids=[3])
     assert decode_yolo_output(np.zeros((1, 10, 6)), "yolov5").shape == (0, 5)
+
+
+def test_mask_output_is_mapped_back_through_the_letterbox(tmp_path, onnx_graphs):
+    """An ``ear_mask`` output (here: the red channel over 4 x 4 cells) comes back as an
+    H x W probability of the image: the letterbox padding cut off, the scale undone."""
+    out = np.array([[[100, 200, 300, 260, 0.9, 0]]], np.float32)
+    path = onnx_graphs["red_mask"](tmp_path / "mask.onnx", out)
+    det = YoloOnnxDetector(EarParams(model_path=str(path), output_format="end2end"))
+    assert det.has_mask
+    image = np.zeros((512, 1024, 3), np.uint8)  # letterbox: scale 1, 256 px pad top/bottom
+    image[100:300, 600:900, 0] = 255
+    boxes, prob = det.propose_with_mask(image)
+    assert prob.shape == (512, 1024) and prob.dtype == np.float32
+    np.testing.assert_allclose(boxes, det.propose(image))
+    # cells are 4 px: away from the blob edge by >= 4 px the probability is exact
+    assert (prob[108:292, 608:892] > 0.999).all()
+    # (the first cell row borders the grey padding, which the bilinear scaling mixes in)
+    assert (prob[4:92] < 1e-6).all() and (prob[4:-4, :592] < 1e-6).all()
+    assert (prob[:4] > 0).any()  # the padding does bleed into the border cells
+    # a model without the output: no map
+    plain = onnx_graphs["constant"](tmp_path / "plain.onnx", out)
+    det0 = YoloOnnxDetector(EarParams(model_path=str(plain), output_format="end2end"))
+    assert not det0.has_mask and det0.propose_with_mask(image)[1] is None

@@ -87,6 +87,42 @@ def test_yolo_dataset_round_trip(tiny_sim, tmp_path):
     for it in items:
         assert (it.boxes[:, 2] > it.boxes[:, 0]).all() and (it.boxes >= -1e-6).all()
         assert (it.boxes <= 1024 + 1e-6).all()
+    # the mask PNGs hold the ear share: scaled back to image pixels, every ear pixel once
+    # (8-bit rounding of the share and bilinear enlarging of this small image: 3 %)
+    tiles = quarters(im)
+    ear_px = sum(
+        it.mask.mean() / 255 * t.width * t.height for it, t in zip(items, tiles, strict=True)
+    )
+    assert ear_px == pytest.approx(im.ear_mask.sum(), rel=0.03)
+
+
+def quarters(im):
+    from phenofuse.ears.tiling import make_tiles
+
+    return make_tiles(im.rgb.shape, EarParams())
+
+
+def test_random_sample_moves_the_mask_with_the_image():
+    """The crop, scale, flips and transposition are applied to the mask as to the image."""
+    from phenofuse.ears.train.data import LabelledImage, mask_target
+
+    rng = np.random.default_rng(3)
+    mask = np.zeros((512, 512), np.uint8)
+    for _ in range(12):
+        cx, cy = rng.integers(40, 470, 2)
+        mask[cy - 30 : cy + 30, cx - 10 : cx + 12] = 255
+    rgb = np.zeros((512, 512, 3), np.uint8)
+    rgb[..., 0] = mask
+    item = LabelledImage("m", rgb, np.zeros((0, 4)), np.zeros((0, 4)), mask)
+    for _ in range(8):
+        img, _, _, m = random_sample(item, 256, rng)
+        if m.std() == 0:
+            continue
+        assert np.corrcoef(img[0].ravel(), m.ravel())[0, 1] > 0.9
+        target, w = mask_target(m, 256)
+        assert w == 1.0 and target.shape == (1, 64, 64)
+        assert target.mean() == pytest.approx(m.mean(), abs=1e-3)
+    assert mask_target(None, 256)[1] == 0.0
 
 
 def test_centre_point_targets():
@@ -110,8 +146,9 @@ def test_random_sample_keeps_boxes_in_the_crop(tiny_sim, tmp_path):
     item = load_folder(tmp_path)[0]
     rng = np.random.default_rng(0)
     for _ in range(5):
-        img, boxes, ign = random_sample(item, 256, rng)
+        img, boxes, ign, mask = random_sample(item, 256, rng)
         assert img.shape == (3, 256, 256) and img.dtype == np.float32
+        assert mask.shape == (256, 256) and 0.0 <= mask.min() and mask.max() <= 1.0
         assert 0.0 <= img.min() and img.max() <= 1.0
         for b in (boxes, ign):
             assert (b >= 0).all() and (b <= 256).all()

@@ -10,10 +10,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from phenofuse.ears.density import EarDensity, ear_density
-from phenofuse.ears.detector import EarDetector, EarImageError, check_image, empty_boxes
+from phenofuse.ears.detector import (
+    EarDetector,
+    EarImageError,
+    EarModelError,
+    check_image,
+    empty_boxes,
+)
 from phenofuse.ears.masks import AssembledMask, assemble_masks
 from phenofuse.ears.merge import merge_boxes, nms
 from phenofuse.ears.params import EarParams
@@ -80,15 +87,29 @@ class Detections:
     tiles : tuple of Tile
     tile_counts : tuple of int
         Boxes per tile (grid mode: their sum is the uncorrected count).
+    prob : numpy.ndarray or None
+        float32 H x W ear probability from the detector's mask output (tiles mapped back;
+        the larger value where tiles overlap); None when not asked for or not available.
     """
 
     boxes: np.ndarray
     tile_index: np.ndarray
     tiles: tuple[Tile, ...]
     tile_counts: tuple[int, ...]
+    prob: np.ndarray | None = None
 
 
-def detect_ears(rgb: np.ndarray, detector: EarDetector, params: EarParams) -> Detections:
+def _paste_prob(full: np.ndarray, tile_prob: np.ndarray, t: Tile) -> None:
+    """Put a tile's ear probability (detector pixels) back into the image's (max where set)."""
+    if tile_prob.shape != (t.height, t.width):
+        tile_prob = cv2.resize(tile_prob, (t.width, t.height), interpolation=cv2.INTER_LINEAR)
+    region = full[t.y0 : t.y1, t.x0 : t.x1]
+    np.maximum(region, tile_prob, out=region)
+
+
+def detect_ears(
+    rgb: np.ndarray, detector: EarDetector, params: EarParams, with_mask: bool = False
+) -> Detections:
     """Ear boxes of a full image: tiles, detection, mapping back, merging.
 
     Parameters
@@ -101,6 +122,8 @@ def detect_ears(rgb: np.ndarray, detector: EarDetector, params: EarParams) -> De
         Tiling (``tiling``, ``tile_grid``, ``tile_resize``, ``tile_size``, ``tile_overlap``,
         ``edge_margin_px``) and merging (``merge_method``, ``merge_iou_threshold``,
         ``merge_raw_proposals``, ``max_det`` per tile).
+    with_mask : bool
+        Also assemble the detector's ear probability (when it has a mask output).
 
     Returns
     -------
@@ -110,10 +133,19 @@ def detect_ears(rgb: np.ndarray, detector: EarDetector, params: EarParams) -> De
     h, w = rgb.shape[:2]
     tiles = tuple(make_tiles(rgb.shape, params))
     grid = params.tiling == "grid"
+    with_mask = with_mask and detector.has_mask
+    prob = np.zeros((h, w), np.float32) if with_mask else None
     per_tile = []
     for t in tiles:
         img = tile_image(rgb, t)
-        raw = detector.propose(img) if params.merge_raw_proposals else detector.predict(img)
+        if with_mask:
+            raw, tile_prob = detector.propose_with_mask(img)
+            if tile_prob is not None:
+                _paste_prob(prob, tile_prob, t)
+            if not params.merge_raw_proposals:
+                raw = nms(raw, detector.params.iou_threshold, detector.params.max_det)
+        else:
+            raw = detector.propose(img) if params.merge_raw_proposals else detector.predict(img)
         b = tile_to_image(raw, t)
         if params.tiling == "overlap":
             b = drop_edge_boxes(b, t, params.edge_margin_px)
@@ -134,7 +166,7 @@ def detect_ears(rgb: np.ndarray, detector: EarDetector, params: EarParams) -> De
             boxes = nms(boxes, params.merge_iou_threshold)
         tile_index = np.zeros(len(boxes), np.int64)
         counts = (len(boxes),)
-    return Detections(boxes, tile_index, tiles, counts)
+    return Detections(boxes, tile_index, tiles, counts, prob)
 
 
 @dataclass(frozen=True)
@@ -166,6 +198,9 @@ class EarResult:
     tiles : tuple of Tile
     qc : tuple of str
         Flags for the capture's qc (default ear distance, guessed bit depth, rejected masks).
+    mask_method : str
+        How the box masks were made: ``model`` (the detector's ear probability), ``otsu``
+        or ``grabcut`` (``segment_method`` ``auto`` resolved).
     """
 
     boxes: np.ndarray
@@ -180,6 +215,7 @@ class EarResult:
     density: EarDensity
     tiles: tuple[Tile, ...] = field(default=())
     qc: tuple[str, ...] = ()
+    mask_method: str = "otsu"
 
     @property
     def accepted(self) -> np.ndarray:
@@ -211,6 +247,7 @@ class EarResult:
             "distance_m": num(d.distance_m),
             "ear_top_depth_m": num(d.ear_top_depth_m),
             "distance_source": d.source,
+            "mask_method": self.mask_method,
             "qc": list(self.qc),
         }
 
@@ -249,7 +286,13 @@ def ears_capture(
     EarResult
     """
     img, qc = to_uint8(rgb, bit_depth)
-    det = detect_ears(img, detector, params)
+    if params.segment_method == "model" and not detector.has_mask:
+        raise EarModelError(
+            "[ears] segment_method = 'model' needs a model with an 'ear_mask' output (the "
+            "bundled one has it); set segment_method = 'auto' or 'otsu'",
+            getattr(detector, "path", None),
+        )
+    det = detect_ears(img, detector, params, with_mask=params.segment_method in ("auto", "model"))
     h, w = img.shape[:2]
     grid = params.tiling == "grid" and len(det.tiles) > 1
     if grid:
@@ -259,7 +302,7 @@ def ears_capture(
         ]
     else:
         regions = [(0, 0, w, h)] * len(det.boxes)
-    box_masks: list[BoxMask] = segment_boxes(img, det.boxes, params, regions)
+    box_masks: list[BoxMask] = segment_boxes(img, det.boxes, params, regions, det.prob)
     asm: AssembledMask = assemble_masks(
         img.shape,
         box_masks,
@@ -273,6 +316,8 @@ def ears_capture(
     corrected = max(0, count - asm.excess_parts)
     dens = ear_density(corrected, asm.mask, params, depth, hfov_deg=hfov_deg, vfov_deg=vfov_deg)
     reasons = tuple(bm.reason for bm in box_masks)
+    mask_method = "model" if det.prob is not None else params.segment_method
+    mask_method = "otsu" if mask_method == "auto" else mask_method
     n_rej = sum(1 for r in reasons if r)
     flags = qc + dens.qc + ((f"ear_masks_rejected:{n_rej}",) if n_rej else ())
     return EarResult(
@@ -288,4 +333,5 @@ def ears_capture(
         density=dens,
         tiles=det.tiles,
         qc=flags,
+        mask_method=mask_method,
     )

@@ -128,6 +128,22 @@ class EarDetector(ABC):
             descending score.
         """
 
+    #: Whether :meth:`propose_with_mask` returns an ear-probability map.
+    has_mask: bool = False
+
+    def propose_with_mask(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Box candidates and the ear probability of one image.
+
+        Returns
+        -------
+        boxes : numpy.ndarray
+            As :meth:`propose`.
+        prob : numpy.ndarray or None
+            float32 H x W ear probability in pixels of ``image``; None when the model has no
+            mask output (the default).
+        """
+        return self.propose(image), None
+
     def predict(self, image: np.ndarray) -> np.ndarray:
         """Final ear boxes of one image.
 

@@ -12,7 +12,10 @@ adapter
    ``(1, N, 6)`` = ``x0, y0, x1, y1, score, class`` (NMS inside the graph);
 3. keeps the boxes scoring at least ``conf_threshold`` (``max_candidates`` best), maps them
    back through the letterbox to image pixels; :meth:`~EarDetector.predict` then applies NMS
-   at ``iou_threshold`` and keeps ``max_det`` boxes.
+   at ``iou_threshold`` and keeps ``max_det`` boxes;
+4. when the graph has an output named ``ear_mask`` (the bundled EarNet: ``(1, 1, h, w)`` ear
+   probability on a coarser grid of the network input), maps it back through the letterbox
+   to an H x W probability of the image (bilinear).
 """
 
 from __future__ import annotations
@@ -32,7 +35,10 @@ from phenofuse.ears.detector import (
 from phenofuse.ears.merge import clean_boxes, sort_boxes
 from phenofuse.ears.params import EarParams, resolve_model_path
 
-__all__ = ["Letterbox", "YoloOnnxDetector", "decode_yolo_output", "letterbox"]
+__all__ = ["MASK_OUTPUT", "Letterbox", "YoloOnnxDetector", "decode_yolo_output", "letterbox"]
+
+MASK_OUTPUT = "ear_mask"
+"""Name of the optional ONNX output holding the ear probability ``(1, 1, h, w)``."""
 
 DEFAULT_INPUT = 1024
 DEFAULT_CONF = 0.25
@@ -243,7 +249,10 @@ class YoloOnnxDetector(EarDetector):
             self.input_size = (self.params.input_size[0], self.params.input_size[1])
         else:
             self.input_size = (DEFAULT_INPUT, DEFAULT_INPUT)
-        self.output_name = self.session.get_outputs()[0].name
+        outputs = [o.name for o in self.session.get_outputs()]
+        self.output_name = outputs[0]
+        self.mask_name = MASK_OUTPUT if MASK_OUTPUT in outputs[1:] else None
+        self.has_mask = self.mask_name is not None
         meta = self.session.get_modelmeta().custom_metadata_map
         if self.params.conf_threshold is not None:
             self.conf_threshold = float(self.params.conf_threshold)
@@ -264,9 +273,34 @@ class YoloOnnxDetector(EarDetector):
 
     def propose(self, image: np.ndarray) -> np.ndarray:
         """Box candidates above ``conf_threshold`` in image pixels (see :class:`EarDetector`)."""
+        return self._run(image, with_mask=False)[0]
+
+    def propose_with_mask(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Box candidates and the H x W float32 ear probability (None without ``ear_mask``)."""
+        return self._run(image, with_mask=self.has_mask)
+
+    def _mask_to_image(self, prob: np.ndarray, box: Letterbox) -> np.ndarray:
+        p = np.asarray(prob, np.float32)
+        if p.ndim != 4 or p.shape[:2] != (1, 1):
+            raise ValueError(f"{MASK_OUTPUT} output must be (1, 1, h, w), got shape {p.shape}")
+        net_w, net_h = self.input_size
+        full = cv2.resize(p[0, 0], (net_w, net_h), interpolation=cv2.INTER_LINEAR)
+        x0, y0 = box.pad_left, box.pad_top
+        x1, y1 = x0 + round(box.width * box.scale_x), y0 + round(box.height * box.scale_y)
+        inner = full[y0:y1, x0:x1]
+        if inner.shape[:2] != (box.height, box.width):
+            inner = cv2.resize(inner, (box.width, box.height), interpolation=cv2.INTER_LINEAR)
+        return np.ascontiguousarray(inner, np.float32)
+
+    def _run(self, image: np.ndarray, with_mask: bool) -> tuple[np.ndarray, np.ndarray | None]:
         x, box = self.preprocess(image)
+        names = [self.output_name] + ([self.mask_name] if with_mask else [])
+        prob = None
         try:
-            (out,) = self.session.run([self.output_name], {self.input_name: x})
+            res = self.session.run(names, {self.input_name: x})
+            out = res[0]
+            if with_mask:
+                prob = self._mask_to_image(res[1], box)
             dec = decode_yolo_output(
                 out,
                 self.params.output_format,
@@ -279,6 +313,6 @@ class YoloOnnxDetector(EarDetector):
         except Exception as exc:  # onnxruntime run failures
             raise EarModelError(f"inference failed ({exc})", self.path) from exc
         if len(dec) == 0:
-            return empty_boxes()
+            return empty_boxes(), prob
         mapped = box.to_image(dec)
-        return sort_boxes(clean_boxes(mapped, box.width, box.height))
+        return sort_boxes(clean_boxes(mapped, box.width, box.height)), prob

@@ -168,12 +168,23 @@ class EarParams(Section):
     )
 
     # Segmentation -----------------------------------------------------------------------
-    segment_method: Literal["grabcut", "otsu"] = field(
-        "otsu",
-        description="Class-agnostic mask inside each box: Otsu on segment_channel, or GrabCut "
-        "(colour models, box as initial foreground). Held-out simulated captures (BBCH 65 "
-        "clear, 80 overcast awned), pixel mask F1 with the rejection rule: Otsu on CIELAB L "
-        "0.50, GrabCut 0.20 (its masks fail the Fig. 20 rule)",
+    segment_method: Literal["auto", "model", "otsu", "grabcut"] = field(
+        "auto",
+        description="Mask inside each box: 'model' = the detector's ear-probability output "
+        "(the bundled EarNet has one, trained on simulated ear masks) >= mask_threshold; "
+        "'otsu' = class-agnostic Otsu on segment_channel; 'grabcut' = GrabCut (colour "
+        "models, box as initial foreground); 'auto' = 'model' when the detector has a mask "
+        "output, else 'otsu'. Pixel mask F1 on held-out simulated captures: "
+        "docs/models/ears.md",
+    )
+    mask_threshold: float = field(
+        0.25,
+        description="Ear probability at or above which a pixel of a box belongs to its ear "
+        "(segment_method 'model'). Chosen on the validation tiles (v5_sim_val + "
+        "v5_sim_tex_val, pixel mask F1): 0.15 / 0.25 / 0.5 give 0.67 / 0.68 / 0.64 with the "
+        "shape rules, 0.71 at 0.25 without them",
+        gt=0,
+        lt=1,
     )
     segment_channel: Literal["lab_l", "lab_b", "gray", "exg_inv"] = field(
         "lab_l",
@@ -197,7 +208,9 @@ class EarParams(Section):
         ge=0,
     )
     keep_largest_component: bool = field(
-        True, description="Keep only the largest connected part of a box's mask (one ear)"
+        True,
+        description="Keep only the largest connected part of a box's Otsu or GrabCut mask "
+        "(one ear); the model's masks keep every part",
     )
     connectivity: Literal[1, 2] = field(
         2, description="Pixel connectivity of ear objects: 1 = 4-neighbours, 2 = 8-neighbours"

@@ -211,12 +211,16 @@ def write_yolo_dataset(
 ) -> int:
     """Write simulated images as detector tiles in YOLO layout (class 1 = ignore region).
 
-    Returns the number of tiles written. Tiles are JPEG (quality 95).
+    Besides ``images/`` (JPEG, quality 95) and ``labels/``, ``masks/<stem>.png`` holds each
+    tile's ear mask (every visible ear pixel, awns not included) as the ear share of each
+    resized-tile pixel, 0-255: the target of the model's mask output.
+
+    Returns the number of tiles written.
     """
     params = params or EarParams()
     out = Path(out)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    (out / "labels").mkdir(parents=True, exist_ok=True)
+    for sub in ("images", "labels", "masks"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
     n = 0
     for im in images:
         u8, _ = to_uint8(im.rgb, 12)
@@ -233,6 +237,8 @@ def write_yolo_dataset(
                 [cv2.IMWRITE_JPEG_QUALITY, 95],
             )
             (out / "labels" / f"{stem}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
+            share = tile_image(im.ear_mask.astype(np.float32), t)
+            cv2.imwrite(str(out / "masks" / f"{stem}.png"), np.round(share * 255).astype(np.uint8))
             n += 1
     return n
 

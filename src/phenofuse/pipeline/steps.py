@@ -554,7 +554,7 @@ def ears_step(ctx: StepContext) -> StepOutput:
     out.files["ears"] = {"frame": name, **res.summary()}
     method = (
         f"{p.adapter}(model={model.name},tiling={p.tiling},"
-        f"merge={p.merge_method},masks={p.segment_method})"
+        f"merge={p.merge_method},masks={res.mask_method})"
     )
     out.traits.append(TraitValue("ears", "ear_count", float(res.corrected_count), "ears", method))
     out.traits.append(
@@ -941,7 +941,7 @@ STEPS: tuple[Step, ...] = (
         uses=("stereo",),
         section="ears",
         outputs=("<rgb>/ears", "ears.json"),
-        version="4",
+        version="5",
         description="ear detection (ONNX), masks, ear_count, ear_density, ear_top_height",
     ),
     Step(

@@ -65,6 +65,9 @@ def train(
     init: Annotated[
         Path | None, typer.Option(help="Start from these weights (a .pt of an earlier run)")
     ] = None,
+    mask_weight: Annotated[
+        float, typer.Option(help="Weight of the ear-mask loss (sets with masks/ only)")
+    ] = 1.0,
 ) -> None:
     """Train the ear detector (thesis recipe) and export it to ONNX; needs phenofuse[train]."""
     try:
@@ -104,6 +107,7 @@ def train(
         seed=seed,
         threads=threads,
         init=str(init) if init else None,
+        mask_weight=mask_weight,
     )
     meta = train_model(cfg, out, log_file=out.with_suffix(".log.jsonl"))
     print(json.dumps(meta["val"], indent=2))

@@ -1,8 +1,10 @@
 """Training samples: YOLO-format folders, augmentation, centre-point targets.
 
 A dataset folder holds ``images/`` and ``labels/`` (YOLO ``class cx cy w h`` normalised
-lines; class 0 = ear, class 1 = ignore region, see :mod:`phenofuse.ears.simdata`), or the
-images and a GWHD CSV (``labels.csv``) side by side. This module needs no torch.
+lines; class 0 = ear, class 1 = ignore region, see :mod:`phenofuse.ears.simdata`), optionally
+``masks/`` (one 8-bit PNG per image, the ear share of each pixel, 0-255: the target of the
+mask output), or the images and a GWHD CSV (``labels.csv``) side by side. This module needs
+no torch.
 """
 
 from __future__ import annotations
@@ -15,22 +17,38 @@ import numpy as np
 
 from phenofuse.ears.datasets import find_images, read_gwhd_csv
 
-__all__ = ["BOX_UNIT", "STRIDE", "LabelledImage", "encode_targets", "load_folder", "random_sample"]
+__all__ = [
+    "BOX_UNIT",
+    "MASK_STRIDE",
+    "STRIDE",
+    "LabelledImage",
+    "encode_targets",
+    "load_folder",
+    "mask_target",
+    "random_sample",
+]
 
 STRIDE = 8
 """Output stride of EarNet (px per heat-map cell)."""
+MASK_STRIDE = 4
+"""Output stride of EarNet's ear-mask map (px per cell)."""
 BOX_UNIT = 16.0
 """Unit of the box log-distances (px)."""
 
 
 @dataclass
 class LabelledImage:
-    """One training image (uint8 RGB) with ear and ignore boxes (x0, y0, x1, y1 px)."""
+    """One training image (uint8 RGB) with ear and ignore boxes (x0, y0, x1, y1 px).
+
+    ``mask`` is the uint8 H x W ear share of each pixel (0-255), None when the set has no
+    masks (then the image adds nothing to the mask loss).
+    """
 
     name: str
     rgb: np.ndarray
     boxes: np.ndarray
     ignore: np.ndarray
+    mask: np.ndarray | None = None
 
 
 def _read_rgb(path: Path) -> np.ndarray:
@@ -63,7 +81,13 @@ def load_folder(folder: str | Path) -> list[LabelledImage]:
                     1,
                 )
                 boxes, ignore = xyxy[rows[:, 0] == 0], xyxy[rows[:, 0] == 1]
-            out.append(LabelledImage(img_path.stem, rgb, boxes, ignore))
+            mask = None
+            mask_path = folder / "masks" / f"{img_path.stem}.png"
+            if mask_path.is_file():
+                mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+                if mask is None or mask.shape != rgb.shape[:2]:
+                    raise ValueError(f"{mask_path}: not an 8-bit mask of {img_path.name}'s size")
+            out.append(LabelledImage(img_path.stem, rgb, boxes, ignore, mask))
     elif csvs:
         labels = read_gwhd_csv(csvs[0])
         for name, lab in labels.items():
@@ -98,10 +122,11 @@ def _photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def random_sample(
     item: LabelledImage, size: int, rng: np.random.Generator, scale_range=(0.6, 1.5)
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """A random ``size`` x ``size`` crop at a random scale, flipped/rotated, photometric.
 
-    Returns float32 3 x size x size in [0, 1], ear boxes and ignore boxes in crop pixels.
+    Returns float32 3 x size x size in [0, 1], ear boxes and ignore boxes in crop pixels, and
+    the float32 size x size ear share in [0, 1] (None when the item has no mask).
     """
     s = float(np.exp(rng.uniform(*np.log(scale_range))))
     h, w = item.rgb.shape[:2]
@@ -111,9 +136,12 @@ def random_sample(
     y0 = int(rng.integers(0, h - ch + 1))
     crop = item.rgb[y0 : y0 + ch, x0 : x0 + cw]
     sx, sy = size / cw, size / ch
-    crop = cv2.resize(
-        crop, (size, size), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR
-    )
+    interp = cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR
+    crop = cv2.resize(crop, (size, size), interpolation=interp)
+    mask = None
+    if item.mask is not None:
+        m = item.mask[y0 : y0 + ch, x0 : x0 + cw].astype(np.float32) / 255.0
+        mask = cv2.resize(m, (size, size), interpolation=interp)
 
     def tf(b: np.ndarray, min_inside: float) -> np.ndarray:
         if len(b) == 0:
@@ -132,18 +160,34 @@ def random_sample(
     ign = np.concatenate([ign, cut]) if len(cut) else ign
     if rng.random() < 0.5:
         crop = crop[:, ::-1]
+        mask = None if mask is None else mask[:, ::-1]
         boxes = boxes[:, [2, 1, 0, 3]] * [-1, 1, -1, 1] + [size, 0, size, 0]
         ign = ign[:, [2, 1, 0, 3]] * [-1, 1, -1, 1] + [size, 0, size, 0]
     if rng.random() < 0.5:
         crop = crop[::-1]
+        mask = None if mask is None else mask[::-1]
         boxes = boxes[:, [0, 3, 2, 1]] * [1, -1, 1, -1] + [0, size, 0, size]
         ign = ign[:, [0, 3, 2, 1]] * [1, -1, 1, -1] + [0, size, 0, size]
     if rng.random() < 0.5:  # transpose (with the flips: all 8 dihedral orientations)
         crop = crop.transpose(1, 0, 2)
+        mask = None if mask is None else mask.T
         boxes = boxes[:, [1, 0, 3, 2]]
         ign = ign[:, [1, 0, 3, 2]]
     img = _photometric(np.ascontiguousarray(crop), rng)
-    return img.transpose(2, 0, 1).copy(), boxes.reshape(-1, 4), ign.reshape(-1, 4)
+    mask = None if mask is None else np.clip(mask, 0.0, 1.0).astype(np.float32)
+    return img.transpose(2, 0, 1).copy(), boxes.reshape(-1, 4), ign.reshape(-1, 4), mask
+
+
+def mask_target(mask: np.ndarray | None, size: int) -> tuple[np.ndarray, float]:
+    """The ear-share target on the stride-4 grid and its weight (0 without a mask).
+
+    Returns float32 ``(1, size / 4, size / 4)`` (area average of the crop's ear share) and
+    1.0, or zeros and 0.0 when ``mask`` is None.
+    """
+    g = size // MASK_STRIDE
+    if mask is None:
+        return np.zeros((1, g, g), np.float32), 0.0
+    return cv2.resize(mask, (g, g), interpolation=cv2.INTER_AREA)[None].astype(np.float32), 1.0
 
 
 def encode_targets(

@@ -8,8 +8,11 @@ Stages (each optional after the first):
    labelled + pseudo-labelled;
 3. fine-tune on a small own labelled set at a lower learning rate.
 
-Every epoch logs the loss and, when validation sets are given, box precision / recall / F1
-at IoU 0.5 (ignore regions respected) as JSON lines.
+The loss is the centre heat-map focal loss + 2 x GIoU on the boxes + the ear-mask loss
+(binary cross-entropy + soft Dice on the stride-4 ear share) of the crops whose set has
+masks. Every epoch logs the losses and, when validation sets are given, box precision /
+recall / F1 at IoU 0.5 (ignore regions respected) and the pixel F1 of the ear mask
+(probability >= 0.5) as JSON lines.
 """
 
 from __future__ import annotations
@@ -27,12 +30,26 @@ import torch
 
 from phenofuse.ears.merge import nms
 from phenofuse.ears.metrics import detection_scores, match_with_ignore
-from phenofuse.ears.train.data import LabelledImage, encode_targets, load_folder, random_sample
+from phenofuse.ears.train.data import (
+    LabelledImage,
+    encode_targets,
+    load_folder,
+    mask_target,
+    random_sample,
+)
 from phenofuse.ears.train.model import EarNet, ExportWrapper, export_onnx
 
 log = logging.getLogger(__name__)
 
-__all__ = ["StageConfig", "TrainConfig", "detect_tensor", "evaluate_sets", "train_model"]
+__all__ = [
+    "StageConfig",
+    "TrainConfig",
+    "detect_tensor",
+    "evaluate_sets",
+    "mask_loss",
+    "mask_probability",
+    "train_model",
+]
 
 
 @dataclass
@@ -63,6 +80,7 @@ class TrainConfig:
     init: str | None = None
     conf_threshold: float = 0.3
     nms_iou: float = 0.45
+    mask_weight: float = 1.0
 
 
 def focal_heat_loss(logit: torch.Tensor, heat: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -96,19 +114,33 @@ def giou_loss(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torc
     return ((1 - giou) * w).sum() / w.sum()
 
 
+def mask_loss(logit: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy + soft Dice of the ear-mask logits, over crops with ``w`` = 1."""
+    if w.sum() <= 0:
+        return logit.sum() * 0.0
+    sel = w > 0
+    lg, t = logit[sel], target[sel]
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(lg, t)
+    p = torch.sigmoid(lg)
+    dice = 1 - (2 * (p * t).sum() + 1.0) / (p.sum() + t.sum() + 1.0)
+    return bce + dice
+
+
 def _batch(items, weights, cfg: TrainConfig, rng: np.random.Generator):
-    xs, hs, ws, bs, bws = [], [], [], [], []
+    xs, hs, ws, bs, bws, ms, mws = [], [], [], [], [], [], []
     for _ in range(cfg.batch):
         k = int(rng.choice(len(items), p=weights))
-        img, boxes, ign = random_sample(items[k], cfg.crop, rng)
+        img, boxes, ign, mask = random_sample(items[k], cfg.crop, rng)
         h, w, b, bw = encode_targets(boxes, ign, cfg.crop)
+        m, mw = mask_target(mask, cfg.crop)
         xs.append(img)
         hs.append(h)
         ws.append(w)
         bs.append(b)
         bws.append(bw)
-    t = [torch.from_numpy(np.stack(a)) for a in (xs, hs, ws, bs, bws)]
-    return t
+        ms.append(m)
+        mws.append(np.float32(mw))
+    return [torch.from_numpy(np.stack(a)) for a in (xs, hs, ws, bs, bws, ms, mws)]
 
 
 @torch.no_grad()
@@ -118,7 +150,7 @@ def detect_tensor(net: EarNet, rgb: np.ndarray, conf: float, iou: float) -> np.n
     h, w = rgb.shape[:2]
     ph, pw = (-h) % 16, (-w) % 16
     x = np.pad(rgb, ((0, ph), (0, pw), (0, 0)), constant_values=114).astype(np.float32) / 255
-    out = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))[0].numpy()
+    out = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))[0][0].numpy()
     keep = out[4] >= conf
     cx, cy, bw, bh, s = out[:, keep]
     boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2, s], 1)
@@ -128,18 +160,42 @@ def detect_tensor(net: EarNet, rgb: np.ndarray, conf: float, iou: float) -> np.n
 
 
 def evaluate_sets(net: EarNet, sets: dict[str, list[LabelledImage]], cfg: TrainConfig) -> dict:
-    """Precision / recall / F1 per validation set (whole images, no tiling)."""
+    """Precision / recall / F1 per validation set (whole images, no tiling), and the pixel F1
+    of the ear mask (probability >= 0.5 against ear share >= 0.5) on sets with masks."""
     out = {}
     for name, items in sets.items():
         tp = fp = fn = 0
+        mtp = mfp = mfn = 0
         for it in items:
             pred = detect_tensor(net, it.rgb, cfg.conf_threshold, cfg.nms_iou)
             a, b, c = match_with_ignore(pred, it.boxes, it.ignore)
             tp, fp, fn = tp + a, fp + b, fn + c
+            if it.mask is not None:
+                prob = mask_probability(net, it.rgb)
+                pm, tm = prob >= 0.5, it.mask >= 128
+                mtp += int((pm & tm).sum())
+                mfp += int((pm & ~tm).sum())
+                mfn += int((~pm & tm).sum())
         s = detection_scores(tp, fp, fn)
         s = {k: None if v != v else round(v, 4) for k, v in s.items()}  # NaN -> null
         out[name] = {"tp": tp, "fp": fp, "fn": fn, **s}
+        if mtp + mfp + mfn:
+            out[name]["mask_f1"] = round(2 * mtp / (2 * mtp + mfp + mfn), 4)
     return out
+
+
+@torch.no_grad()
+def mask_probability(net: EarNet, rgb: np.ndarray) -> np.ndarray:
+    """float32 H x W ear probability of a uint8 RGB image (the stride-4 map, bilinear)."""
+    import cv2
+
+    net.eval()
+    h, w = rgb.shape[:2]
+    ph, pw = (-h) % 16, (-w) % 16
+    x = np.pad(rgb, ((0, ph), (0, pw), (0, 0)), constant_values=114).astype(np.float32) / 255
+    prob = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))[1][0, 0]
+    full = cv2.resize(prob.numpy(), (w + pw, h + ph), interpolation=cv2.INTER_LINEAR)
+    return full[:h, :w]
 
 
 def pseudo_label(net: EarNet, folders: Sequence[str], cfg: TrainConfig) -> list[LabelledImage]:
@@ -171,16 +227,17 @@ def _run_stage(net, items, weights, stage: StageConfig, cfg, val, rng, log_file,
     for it in range(stage.iterations):
         for g in opt.param_groups:
             g["lr"] = _lr(it, stage.iterations, stage.lr)
-        x, heat, w, box, bw = _batch(items, weights, cfg, rng)
-        logit, pbox = net(x)
+        x, heat, w, box, bw, mt, mw = _batch(items, weights, cfg, rng)
+        logit, pbox, mlogit = net(x)
         lh = focal_heat_loss(logit, heat, w)
         lb = giou_loss(pbox, box, bw)
-        loss = lh + 2.0 * lb
+        lm = mask_loss(mlogit, mt, mw)
+        loss = lh + 2.0 * lb + cfg.mask_weight * lm
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 10.0)
         opt.step()
-        running.append((lh.item(), lb.item()))
+        running.append((lh.item(), lb.item(), lm.item()))
         last = it + 1 == stage.iterations
         if (it + 1) % 25 == 0 or last:
             rec = {
@@ -188,6 +245,7 @@ def _run_stage(net, items, weights, stage: StageConfig, cfg, val, rng, log_file,
                 "iteration": it + 1,
                 "heat_loss": round(float(np.mean([r[0] for r in running])), 4),
                 "box_loss": round(float(np.mean([r[1] for r in running])), 4),
+                "mask_loss": round(float(np.mean([r[2] for r in running])), 4),
                 "lr": round(opt.param_groups[0]["lr"], 6),
                 "seconds": round(time.time() - t0, 1),
             }
@@ -210,7 +268,14 @@ def train_model(cfg: TrainConfig, out_onnx: str | Path, log_file: str | Path | N
     rng = np.random.default_rng(cfg.seed)
     net = EarNet(pretrained=cfg.init is None)
     if cfg.init is not None:  # warm start from an earlier run's weights (.pt state dict)
-        net.load_state_dict(torch.load(cfg.init, map_location="cpu"))
+        missing, unexpected = net.load_state_dict(
+            torch.load(cfg.init, map_location="cpu"), strict=False
+        )
+        new = ("mask_up.", "lat4.", "mask_neck.", "mask.")
+        if unexpected or any(not k.startswith(new) for k in missing):
+            raise ValueError(f"{cfg.init}: not EarNet weights (missing {missing[:3]}...)")
+        if missing:  # weights from before the mask head: it starts untrained
+            log.info("%s has no mask head: it starts from scratch", cfg.init)
     val = {Path(v).name: load_folder(v) for v in cfg.val_sets}
     cache: dict[str, list[LabelledImage]] = {}
     t0 = time.time()
