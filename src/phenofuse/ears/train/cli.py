@@ -19,7 +19,8 @@ def simdata(
     seed: Annotated[int, typer.Option(help="Seed of the first capture")] = 1000,
     scale: Annotated[float, typer.Option(help="Resolution scale (1 = 2560 x 2048)")] = 1.0,
 ) -> None:
-    """Render labelled ear tiles with the simulator (heading -> maturity, 3 skies, awns)."""
+    """Render labelled ear tiles and their ear masks with the simulator (heading -> maturity,
+    3 skies, awns)."""
     from phenofuse.ears.simdata import sim_conditions, simulated_ear_images, write_yolo_dataset
 
     conds = sim_conditions(n, seed)
