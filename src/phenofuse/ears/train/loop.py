@@ -144,19 +144,39 @@ def _batch(items, weights, cfg: TrainConfig, rng: np.random.Generator):
 
 
 @torch.no_grad()
-def detect_tensor(net: EarNet, rgb: np.ndarray, conf: float, iou: float) -> np.ndarray:
-    """Boxes (N, 5) of a uint8 RGB image (sides padded to a multiple of 16) with NMS."""
+def _forward(net: EarNet, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exported outputs of a uint8 RGB image (sides padded to a multiple of 16 with grey):
+    YOLOv8-layout ``(5, N)`` and the H x W ear probability (stride-4 map, bilinear)."""
+    import cv2
+
     net.eval()
     h, w = rgb.shape[:2]
     ph, pw = (-h) % 16, (-w) % 16
     x = np.pad(rgb, ((0, ph), (0, pw), (0, 0)), constant_values=114).astype(np.float32) / 255
-    out = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))[0][0].numpy()
+    out, prob = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))
+    full = cv2.resize(prob[0, 0].numpy(), (w + pw, h + ph), interpolation=cv2.INTER_LINEAR)
+    return out[0].numpy(), full[:h, :w]
+
+
+def _boxes(out: np.ndarray, shape: tuple[int, ...], conf: float, iou: float) -> np.ndarray:
+    """Boxes (N, 5) from a ``(5, N)`` output: threshold, clip to the image, NMS."""
+    h, w = shape[:2]
     keep = out[4] >= conf
     cx, cy, bw, bh, s = out[:, keep]
     boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2, s], 1)
     boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w)
     boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h)
     return nms(boxes, iou, 1000)
+
+
+def detect_tensor(net: EarNet, rgb: np.ndarray, conf: float, iou: float) -> np.ndarray:
+    """Boxes (N, 5) of a uint8 RGB image (sides padded to a multiple of 16) with NMS."""
+    return _boxes(_forward(net, rgb)[0], rgb.shape, conf, iou)
+
+
+def mask_probability(net: EarNet, rgb: np.ndarray) -> np.ndarray:
+    """float32 H x W ear probability of a uint8 RGB image (the stride-4 map, bilinear)."""
+    return _forward(net, rgb)[1]
 
 
 def evaluate_sets(net: EarNet, sets: dict[str, list[LabelledImage]], cfg: TrainConfig) -> dict:
@@ -167,11 +187,11 @@ def evaluate_sets(net: EarNet, sets: dict[str, list[LabelledImage]], cfg: TrainC
         tp = fp = fn = 0
         mtp = mfp = mfn = 0
         for it in items:
-            pred = detect_tensor(net, it.rgb, cfg.conf_threshold, cfg.nms_iou)
+            raw, prob = _forward(net, it.rgb)  # one pass for boxes and mask
+            pred = _boxes(raw, it.rgb.shape, cfg.conf_threshold, cfg.nms_iou)
             a, b, c = match_with_ignore(pred, it.boxes, it.ignore)
             tp, fp, fn = tp + a, fp + b, fn + c
             if it.mask is not None:
-                prob = mask_probability(net, it.rgb)
                 pm, tm = prob >= 0.5, it.mask >= 128
                 mtp += int((pm & tm).sum())
                 mfp += int((pm & ~tm).sum())
@@ -182,20 +202,6 @@ def evaluate_sets(net: EarNet, sets: dict[str, list[LabelledImage]], cfg: TrainC
         if mtp + mfp + mfn:
             out[name]["mask_f1"] = round(2 * mtp / (2 * mtp + mfp + mfn), 4)
     return out
-
-
-@torch.no_grad()
-def mask_probability(net: EarNet, rgb: np.ndarray) -> np.ndarray:
-    """float32 H x W ear probability of a uint8 RGB image (the stride-4 map, bilinear)."""
-    import cv2
-
-    net.eval()
-    h, w = rgb.shape[:2]
-    ph, pw = (-h) % 16, (-w) % 16
-    x = np.pad(rgb, ((0, ph), (0, pw), (0, 0)), constant_values=114).astype(np.float32) / 255
-    prob = ExportWrapper(net)(torch.from_numpy(x.transpose(2, 0, 1)[None].copy()))[1][0, 0]
-    full = cv2.resize(prob.numpy(), (w + pw, h + ph), interpolation=cv2.INTER_LINEAR)
-    return full[:h, :w]
 
 
 def pseudo_label(net: EarNet, folders: Sequence[str], cfg: TrainConfig) -> list[LabelledImage]:
