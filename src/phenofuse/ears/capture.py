@@ -139,11 +139,12 @@ def detect_ears(
     for t in tiles:
         img = tile_image(rgb, t)
         if with_mask:
-            raw, tile_prob = detector.propose_with_mask(img)
+            if params.merge_raw_proposals:
+                raw, tile_prob = detector.propose_with_mask(img)
+            else:
+                raw, tile_prob = detector.predict_with_mask(img)
             if tile_prob is not None:
                 _paste_prob(prob, tile_prob, t)
-            if not params.merge_raw_proposals:
-                raw = nms(raw, detector.params.iou_threshold, detector.params.max_det)
         else:
             raw = detector.propose(img) if params.merge_raw_proposals else detector.predict(img)
         b = tile_to_image(raw, t)

@@ -163,6 +163,13 @@ class EarDetector(ABC):
         boxes = self.propose(image)
         return nms(boxes, self.params.iou_threshold, self.params.max_det)
 
+    def predict_with_mask(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`predict`'s boxes (from :meth:`propose_with_mask`) and the ear probability."""
+        from phenofuse.ears.merge import nms
+
+        boxes, prob = self.propose_with_mask(image)
+        return nms(boxes, self.params.iou_threshold, self.params.max_det), prob
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
 
