@@ -73,7 +73,7 @@ def figure(im, det, path: Path, window=(900, 600, 1900, 1400)) -> None:
     and the ear stage (the model's box masks, detected boxes), display gamma 0.5."""
     import cv2
 
-    from phenofuse.ears.capture import to_uint8
+    from phenofuse.ears.count import to_uint8
 
     res = ears_capture(
         im.rgb,
@@ -129,7 +129,7 @@ def main() -> None:
         ),
         args.repeats,
     )
-    from phenofuse.ears.capture import detect_ears, to_uint8
+    from phenofuse.ears.count import detect_ears, to_uint8
 
     u8, _ = to_uint8(im.rgb, 12)
     t_detect = timed(lambda: detect_ears(u8, det, params), args.repeats)

@@ -118,8 +118,8 @@ def accuracy(resolution: float) -> list[dict]:
     )
     from phenofuse.segment.organs import OrganParams
     from phenofuse.simulate import simulate_capture
+    from phenofuse.simulate.acquire import render_rig, scene_extent
     from phenofuse.simulate.api import vpd_kpa
-    from phenofuse.simulate.capture import render_rig, scene_extent
     from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
     from phenofuse.simulate.light import light_at
     from phenofuse.simulate.params import SimulationParams

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from phenofuse.geometry import rig_cameras
+from phenofuse.params.stereo import StereoParams
 from phenofuse.register import (
     RegistrationParams,
     canopy_distance,
@@ -60,7 +61,6 @@ from phenofuse.register.synthetic import synthetic_capture
 from phenofuse.segment.plant import nir_plant_mask
 from phenofuse.simulate import simulate_capture
 from phenofuse.stereo import stereo_capture
-from phenofuse.stereo.params import StereoParams
 
 METHODS = ("ddtm", "sift", "surf", "orb", "akaze", "dft", "ecc", "bspline", "depth_truth", "depth")
 SLAVES = ["ms490", "ms550", "ms680", "ms720", "ms900", "rgb_left", "thermal"]

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from phenofuse.simulate import simulate_campaign, simulate_capture
-from phenofuse.simulate.capture import _workers
+from phenofuse.simulate.acquire import _workers
 
 #: The same benchmark on the code before the speed work (commit 2a2ee31), same machine,
 #: load average 6-9 on 2 cores; the author had reported 53-82 s and 110-122 s.

@@ -30,10 +30,10 @@ import cv2
 import numpy as np
 
 from phenofuse.geometry import PinholeCamera
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo import synthetic as syn
-from phenofuse.stereo.capture import stereo_capture
 from phenofuse.stereo.disparity import bin_image, compute_disparity, to_8bit_pair
-from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.measure import stereo_capture
 from phenofuse.stereo.rectify import rectify_pair
 
 MODES = ("none", "yun", "wls")

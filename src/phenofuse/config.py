@@ -16,7 +16,36 @@ from pathlib import Path
 from typing import Any, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, PrivateAttr, field_validator, model_validator
+
+from phenofuse.params.base import Section, field
+from phenofuse.params.ears import EarParams
+from phenofuse.params.organs import OrganParams
+from phenofuse.params.plant import PlantMaskParams
+from phenofuse.params.qc import QcParams
+from phenofuse.params.radiometry import RadiometryParams
+from phenofuse.params.registration import RegistrationParams
+from phenofuse.params.stereo import StereoParams
+from phenofuse.params.traits import TraitParams
+
+__all__ = [
+    "CameraConfig",
+    "CampaignConfig",
+    "EarParams",
+    "OrganParams",
+    "PanelConfig",
+    "PlantMaskParams",
+    "QcParams",
+    "RadiometryParams",
+    "RegistrationParams",
+    "RigConfig",
+    "Section",
+    "SiteConfig",
+    "StereoParams",
+    "TraitParams",
+    "field",
+    "iter_fields",
+]
 
 #: Default sensor names of the thesis rig (SPEC §0), in ascending wavelength for the bands.
 DEFAULT_SENSORS = (
@@ -32,32 +61,6 @@ DEFAULT_SENSORS = (
 )
 
 SENSOR_NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
-
-
-def field(default: Any = ..., description: str = "", unit: str | None = None, **kwargs: Any):
-    """A pydantic ``Field`` carrying a one-line description and a unit.
-
-    Parameters
-    ----------
-    default
-        Default value (``...`` for a required field).
-    description
-        One line shown by ``phenofuse config defaults`` and in the JSON Schema.
-    unit
-        Physical unit of the value (``"m"``, ``"s"``, ``"px"``, ``"°C"``...), or ``None``
-        for dimensionless values and names.
-    """
-    extra = dict(kwargs.pop("json_schema_extra", {}) or {})
-    if unit is not None:
-        extra["unit"] = unit
-    return Field(default, description=description, json_schema_extra=extra or None, **kwargs)
-
-
-class Section(BaseModel):
-    """Base of every configuration table: unknown keys are kept (the contract allows more
-    keys) and reported as warnings by ``phenofuse validate``."""
-
-    model_config = ConfigDict(extra="allow", validate_assignment=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -437,79 +440,6 @@ class ProcessingConfig(Section):
     progress: bool = field(True, description="Show a progress bar on the terminal")
 
 
-class QcParams(Section):
-    """``[qc]``: input sanity checks applied to every sensor image before it is used."""
-
-    saturated_fraction_max: float = field(
-        0.02,
-        description="Largest share of pixels at the maximum DN before an image is flagged "
-        "saturated",
-        ge=0,
-        le=1,
-    )
-    black_fraction_max: float = field(
-        0.01,
-        description="An image whose 99.9th percentile is below this share of full scale is "
-        "flagged black (lens cap, failed exposure)",
-        ge=0,
-        le=1,
-    )
-
-
-class PlantMaskParams(Section):
-    """``[plant]``: plant / background mask (SPEC §5 on 800 nm, SPEC §2 ExR on RGB)."""
-
-    nir_search_range: list[float] = field(
-        default_factory=lambda: [20.0, 60.0],
-        description="Range where the first local minimum of the 800-nm histogram is searched, "
-        "in 8-bit units (scaled to the camera's bit depth)",
-        unit="DN (8-bit)",
-        min_length=2,
-        max_length=2,
-    )
-    histogram_bins: int = field(256, description="Number of histogram bins over full scale", ge=16)
-    histogram_smoothing: float = field(
-        2.0,
-        description="Gaussian smoothing of the histogram before the minimum search",
-        unit="bins",
-        ge=0,
-    )
-    exr_threshold: float = field(
-        0.05,
-        description="RGB pixels with Excess Red 1.4 r - g below this are plant (thesis, on "
-        "relative reflectance: needs the RGB camera's channel_gains in rig.toml)",
-        ge=-1,
-        le=1,
-    )
-    exr_adaptive: bool = field(
-        True,
-        description="RGB camera without channel_gains: threshold Excess Red at Otsu's value "
-        "when its histogram is bimodal (raw digital numbers shift ExR), else exr_threshold",
-    )
-
-
-class TraitParams(Section):
-    """``[traits]``: per-organ statistics."""
-
-    indices: list[str] = field(
-        default_factory=lambda: ["ndvi", "ndre", "cirededge"],
-        description="Vegetation indices computed per organ (registry in phenofuse.traits)",
-    )
-    min_organ_pixels: int = field(
-        50, description="Organs with fewer pixels get no per-organ values", unit="px", ge=1
-    )
-    use_fused_products: bool = field(
-        True,
-        description="Per-organ BRF, indices and temperature on the registration's fused "
-        "products: organ masks within the common eroded plant mask, bands averaged over the "
-        "strategy's window (thesis Ch. VI 5.5); false = the aligned bands as they are",
-    )
-    thermal: ThermalParams = field(
-        default_factory=lambda: ThermalParams(),
-        description="Canopy temperature and CWSI (Jones 1999 references)",
-    )
-
-
 class CampaignConfig(Section):
     """``campaign.toml``: the one configuration file of a campaign run."""
 
@@ -524,23 +454,23 @@ class CampaignConfig(Section):
         default_factory=PlantMaskParams, description="Plant / background mask"
     )
     stereo: StereoParams = field(
-        default_factory=lambda: StereoParams(),
+        default_factory=StereoParams,
         description="Stereo depth, height and 3-D traits",
     )
     ears: EarParams = field(
-        default_factory=lambda: EarParams(),
+        default_factory=EarParams,
         description="Wheat-ear detection, masks and density",
     )
     registration: RegistrationParams = field(
-        default_factory=lambda: RegistrationParams(),
+        default_factory=RegistrationParams,
         description="Registration of every camera onto the master",
     )
     radiometry: RadiometryParams = field(
-        default_factory=lambda: RadiometryParams(),
+        default_factory=RadiometryParams,
         description="Digital numbers to reflectance (BRF)",
     )
     organs: OrganParams = field(
-        default_factory=lambda: OrganParams(),
+        default_factory=OrganParams,
         description="Organ masks: soil / leaf / ear, sunny leaves, damage",
     )
     traits: TraitParams = field(default_factory=TraitParams, description="Per-organ traits")
@@ -622,16 +552,3 @@ def _is_mapping(annotation: Any) -> bool:
     import typing
 
     return typing.get_origin(annotation) is dict
-
-
-# Stage parameter models live beside their stages (they import ``Section`` and ``field`` from
-# here); they are composed into the campaign configuration once everything above exists.
-from phenofuse.ears.params import EarParams  # noqa: E402
-from phenofuse.radiometry.params import RadiometryParams  # noqa: E402
-from phenofuse.register.params import RegistrationParams  # noqa: E402
-from phenofuse.segment.params import OrganParams  # noqa: E402
-from phenofuse.stereo.params import StereoParams  # noqa: E402
-from phenofuse.traits.thermal import ThermalParams  # noqa: E402
-
-TraitParams.model_rebuild()
-CampaignConfig.model_rebuild()

@@ -28,8 +28,8 @@ import pytest
 
 from phenofuse.ears import EarParams, ears_capture, make_detector
 from phenofuse.ears.batch import evaluate_folder
-from phenofuse.ears.params import BUNDLED_MODEL
 from phenofuse.ears.simdata import evaluate_simulated, simulated_ear_images
+from phenofuse.params.ears import BUNDLED_MODEL
 
 HELD_OUT = [
     {"stage_bbch": 65.0, "cloudiness": 0.0, "awns": False, "seed": 9100},

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from phenofuse.calibrate.ddtm import geometric_ddtm
+from phenofuse.params.registration import StrategyConfig
 from phenofuse.register import RegistrationParams, Transform, canopy_distance, register_slave
 from phenofuse.register.bspline import jacobian_determinant
 from phenofuse.register.fusion import largest_rectangle, local_mean
-from phenofuse.register.params import StrategyConfig
 from phenofuse.register.qa import (
     Tolerance,
     checkerboard,

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import tifffile
 
+from phenofuse.params.registration import BsplineParams
 from phenofuse.register import RegistrationParams, Transform, register_bspline, register_ecc
-from phenofuse.register.params import BsplineParams
 from phenofuse.register.qa import (
     Tolerance,
     field_plausibility,

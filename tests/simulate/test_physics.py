@@ -8,7 +8,7 @@ import pytest
 from phenofuse.geometry import PinholeCamera
 from phenofuse.simulate import scene as sc
 from phenofuse.simulate import simulate_capture
-from phenofuse.simulate.capture import render_rig, response, scene_extent
+from phenofuse.simulate.acquire import render_rig, response, scene_extent
 from phenofuse.simulate.light import light_at, sun_vector_rig
 from phenofuse.simulate.params import SimulationParams
 from phenofuse.simulate.render import ThermalInputs

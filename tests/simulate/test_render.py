@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import phenofuse.simulate.capture as capture_mod
+import phenofuse.simulate.acquire as capture_mod
 from phenofuse.geometry import PinholeCamera
 from phenofuse.simulate import simulate_capture
-from phenofuse.simulate.capture import scene_extent
+from phenofuse.simulate.acquire import scene_extent
 from phenofuse.simulate.crop import crop_state, tt_from_bbch
 from phenofuse.simulate.light import light_at, sun_vector_rig
 from phenofuse.simulate.params import SimulationParams

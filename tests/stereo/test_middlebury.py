@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import skimage.data
 
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo.disparity import bad_pixel_rate, compute_disparity
-from phenofuse.stereo.params import StereoParams
 
 # name -> (left, right, ground truth, GT scale, thesis bad-1px %, filled bad-1px bound %)
 # Filled bounds: measured 8.7 % (cones) and 10.8 % (teddy) with Yun filling; ~1 point margin

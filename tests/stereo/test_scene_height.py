@@ -10,11 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo import synthetic as syn
-from phenofuse.stereo.capture import stereo_capture
 from phenofuse.stereo.depth import left_points
 from phenofuse.stereo.descriptors import leaf_angles
-from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.measure import stereo_capture
 from phenofuse.stereo.rectify import rectify_pair
 
 PLANT_LABELS = [syn.BOX_LOW, syn.BOX_HIGH, syn.SLOPE_30, syn.SLOPE_45]

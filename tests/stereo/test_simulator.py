@@ -26,9 +26,9 @@ import pytest
 
 from phenofuse.config import RigConfig
 from phenofuse.geometry import rig_cameras
-from phenofuse.stereo.capture import stereo_capture
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo.descriptors import leaf_angles
-from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.measure import stereo_capture
 
 SEED, BBCH, SCALE = 0, 32.0, 1.0
 PLANT, LEAF, DAMAGED = (1, 2, 3, 4), 2, 4

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from phenofuse.geometry import PinholeCamera, rotation_matrix
-from phenofuse.stereo.capture import stereo_capture
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo.depth import depth_from_disparity, estimate_ground_distance, left_points
 from phenofuse.stereo.descriptors import (
     ear_top_height,
@@ -24,7 +24,7 @@ from phenofuse.stereo.disparity import (
     yun_fill,
 )
 from phenofuse.stereo.errors import StereoInputError
-from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.measure import stereo_capture
 from phenofuse.stereo.rectify import rectify_pair
 
 

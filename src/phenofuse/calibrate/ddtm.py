@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 from scipy import stats
 
-from phenofuse.config import Section
-from phenofuse.config import field as cfield
 from phenofuse.geometry import PinholeCamera, plane_homography
+from phenofuse.params.base import Section
+from phenofuse.params.base import field as cfield
 
 #: Names of the 8 free coefficients of a homography normalised with ``h22 = 1``.
 COEFFICIENTS = ("h00", "h01", "h02", "h10", "h11", "h12", "h20", "h21")

@@ -33,8 +33,9 @@ import cv2
 import numpy as np
 from scipy.stats import trim_mean
 
-from phenofuse.config import PanelConfig, Section, field
+from phenofuse.config import PanelConfig
 from phenofuse.io.spectra import Spectrum, band_integral, band_mean
+from phenofuse.params.base import Section, field
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

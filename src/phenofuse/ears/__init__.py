@@ -13,7 +13,7 @@
 """
 
 from phenofuse.ears.batch import detect_images, evaluate_folder, read_rgb
-from phenofuse.ears.capture import Detections, EarResult, detect_ears, ears_capture, to_uint8
+from phenofuse.ears.count import Detections, EarResult, detect_ears, ears_capture, to_uint8
 from phenofuse.ears.density import EarDensity, ear_density, ear_top_depth, footprint_m2
 from phenofuse.ears.detector import (
     EarDetector,
@@ -26,9 +26,9 @@ from phenofuse.ears.detector import (
 from phenofuse.ears.masks import AssembledMask, assemble_masks, fill_junction
 from phenofuse.ears.merge import merge_boxes, nms, wbf
 from phenofuse.ears.onnx_yolo import YoloOnnxDetector, decode_yolo_output, letterbox
-from phenofuse.ears.params import EarParams
 from phenofuse.ears.segment import BoxMask, MaskQuality, segment_box, segment_boxes
 from phenofuse.ears.tiling import Tile, make_tiles
+from phenofuse.params.ears import EarParams
 
 __all__ = [
     "AssembledMask",

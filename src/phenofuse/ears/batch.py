@@ -12,11 +12,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phenofuse.ears.capture import detect_ears, ears_capture, to_uint8
+from phenofuse.ears.count import detect_ears, ears_capture, to_uint8
 from phenofuse.ears.datasets import find_images, read_labels
 from phenofuse.ears.detector import EarDetector, EarImageError
 from phenofuse.ears.metrics import evaluate_predictions
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = ["detect_images", "evaluate_folder", "read_rgb"]
 

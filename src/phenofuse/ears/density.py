@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = [
     "EarDensity",

@@ -3,7 +3,7 @@
 Like SAHI's ``DetectionModel`` (``sahi/models/base.py``) and ``AutoDetectionModel``
 (``sahi/auto_model.py``): a framework adapter subclasses :class:`EarDetector`, registers itself
 under a name with :func:`register_detector`, and :func:`make_detector` builds the one named in
-:class:`~phenofuse.ears.params.EarParams` (``adapter``, ``model_path``). A model trained
+:class:`~phenofuse.params.ears.EarParams` (``adapter``, ``model_path``). A model trained
 elsewhere plugs in through the configuration; a new framework plugs in with one class.
 
 Boxes everywhere in this package are float64 arrays ``(N, 5)``: ``x0, y0, x1, y1, score`` in
@@ -20,7 +20,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = [
     "EarDetector",

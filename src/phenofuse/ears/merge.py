@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from ensemble_boxes import weighted_boxes_fusion
 
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = ["clean_boxes", "merge_boxes", "nms", "sort_boxes", "wbf"]
 

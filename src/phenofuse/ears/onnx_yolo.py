@@ -33,7 +33,7 @@ from phenofuse.ears.detector import (
     register_detector,
 )
 from phenofuse.ears.merge import clean_boxes, sort_boxes
-from phenofuse.ears.params import EarParams, resolve_model_path
+from phenofuse.params.ears import EarParams, resolve_model_path
 
 __all__ = ["MASK_OUTPUT", "Letterbox", "YoloOnnxDetector", "decode_yolo_output", "letterbox"]
 

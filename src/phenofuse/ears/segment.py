@@ -46,7 +46,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = [
     "BoxMask",

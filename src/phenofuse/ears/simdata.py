@@ -8,7 +8,7 @@ as COCO's ``iscrowd`` regions. The dataset layout is YOLO's (``images/``, ``labe
 ``class cx cy w h`` normalised lines): class 0 = ear, class 1 = ignore region.
 
 Images are written exactly as the runner feeds the detector: the linear 12-bit RGB scaled
-to uint8 (:func:`phenofuse.ears.capture.to_uint8`), cut into the configured tiles and
+to uint8 (:func:`phenofuse.ears.count.to_uint8`), cut into the configured tiles and
 resized to the detector's input (the thesis' 2 x 2 grid of 1280 x 1024 quarters ->
 1024 x 1024).
 """
@@ -22,10 +22,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from phenofuse.ears.capture import to_uint8
-from phenofuse.ears.params import EarParams
+from phenofuse.ears.count import to_uint8
 from phenofuse.ears.tiling import make_tiles, tile_image
 from phenofuse.geometry import PinholeCamera
+from phenofuse.params.ears import EarParams
 
 __all__ = [
     "MIN_VISIBLE_PX",
@@ -266,7 +266,7 @@ def evaluate_simulated(
         ``overall`` (tp, fp, fn, precision, recall, f1, count error, mask F1, density
         error) and ``images`` (the same per image, with the conditions).
     """
-    from phenofuse.ears.capture import ears_capture
+    from phenofuse.ears.count import ears_capture
     from phenofuse.ears.density import footprint_m2
     from phenofuse.ears.metrics import detection_scores, mask_pixel_metrics, match_with_ignore
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from phenofuse.ears.params import EarParams
+from phenofuse.params.ears import EarParams
 
 __all__ = ["Tile", "drop_edge_boxes", "make_tiles", "overlap_starts", "tile_image", "tile_to_image"]
 

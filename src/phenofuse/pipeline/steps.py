@@ -20,9 +20,11 @@ from phenofuse.calibrate.cli_ddtm import load_ddtm
 from phenofuse.config import PanelConfig, PlantMaskParams, TraitParams
 from phenofuse.ears import EarModelError, EarParams, ears_capture, make_detector
 from phenofuse.ears.density import resolution_check
-from phenofuse.ears.params import resolve_model_path
 from phenofuse.geometry import rig_cameras
 from phenofuse.io.images import InputError
+from phenofuse.params.ears import resolve_model_path
+from phenofuse.params.registration import RegistrationParams
+from phenofuse.params.stereo import StereoParams
 from phenofuse.pipeline.framework import (
     Step,
     StepContext,
@@ -45,15 +47,13 @@ from phenofuse.radiometry import (
     sky_conditions,
 )
 from phenofuse.radiometry import qc_messages as brf_qc_messages
-from phenofuse.register.capture import register_capture
 from phenofuse.register.depth import depth_from_points
-from phenofuse.register.params import RegistrationParams
+from phenofuse.register.rig import register_capture
 from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.segment.plant import nir_plant_mask, relative_rgb, rgb_plant_mask
-from phenofuse.stereo.capture import stereo_capture
 from phenofuse.stereo.descriptors import ear_top_height
 from phenofuse.stereo.errors import StereoInputError
-from phenofuse.stereo.params import StereoParams
+from phenofuse.stereo.measure import stereo_capture
 from phenofuse.traits import INDICES, compute_index, organ_median
 from phenofuse.traits import thermal as th
 

@@ -120,7 +120,7 @@ def step_key(
     context: dict[str, Any] | None = None,
 ) -> str:
     """Cache key: hash of the step's inputs, parameters, model file and code version."""
-    from phenofuse.ears.params import resolve_model_path
+    from phenofuse.params.ears import resolve_model_path
 
     model = resolve_model_path(getattr(params, "model_path", None)) if params else None
     payload = {

@@ -7,6 +7,7 @@ re-exported here.
 
 from phenofuse.calibrate.response import ResponseCurve
 from phenofuse.io.spectra import Spectrum, band_integral, band_mean
+from phenofuse.params.radiometry import RadiometryParams
 from phenofuse.radiometry.brf import (
     BandIrradiance,
     BandSpec,
@@ -26,7 +27,6 @@ from phenofuse.radiometry.brf import (
     reflectance,
     select_irradiance,
 )
-from phenofuse.radiometry.params import RadiometryParams
 from phenofuse.radiometry.sun import SkyConditions, cloudiness_index, sky_conditions, sun_position
 
 __all__ = [

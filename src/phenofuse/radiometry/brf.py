@@ -40,7 +40,7 @@ from phenofuse.calibrate.response import (
 )
 from phenofuse.config import CameraConfig, PanelConfig
 from phenofuse.io.spectra import Spectrum, band_integral
-from phenofuse.radiometry.params import RadiometryParams
+from phenofuse.params.radiometry import RadiometryParams
 
 __all__ = [
     "BandIrradiance",

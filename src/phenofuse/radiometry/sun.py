@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from phenofuse.io.spectra import Spectrum
-from phenofuse.radiometry.params import RadiometryParams
+from phenofuse.params.radiometry import RadiometryParams
 
 __all__ = ["SkyConditions", "cloudiness_index", "sky_conditions", "sun_position"]
 

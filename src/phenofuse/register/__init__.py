@@ -10,18 +10,8 @@ Public API
 * QA: :mod:`phenofuse.register.qa`; fusion: :mod:`phenofuse.register.fusion`.
 """
 
-# phenofuse.config composes RegistrationParams into the campaign model at its end: load it
-# first so that importing this package on its own never meets a half-initialised config.
-import phenofuse.config  # noqa: F401  (isort: skip)
+from phenofuse.params.registration import METHODS, RegistrationParams
 from phenofuse.register.bspline import register_bspline
-from phenofuse.register.capture import (
-    Attempt,
-    RegistrationResult,
-    SlaveRegistration,
-    canopy_distance,
-    register_capture,
-    register_slave,
-)
 from phenofuse.register.depth import (
     depth_from_points,
     fill_depth_holes,
@@ -37,7 +27,14 @@ from phenofuse.register.methods import (
     register_ecc,
     register_features,
 )
-from phenofuse.register.params import METHODS, RegistrationParams
+from phenofuse.register.rig import (
+    Attempt,
+    RegistrationResult,
+    SlaveRegistration,
+    canopy_distance,
+    register_capture,
+    register_slave,
+)
 from phenofuse.register.transform import (
     BlackImageError,
     BlurredImageError,

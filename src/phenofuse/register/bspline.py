@@ -24,8 +24,8 @@ import tempfile
 import cv2
 import numpy as np
 
+from phenofuse.params.registration import BsplineParams
 from phenofuse.register.methods import MethodOutput, prewarp
-from phenofuse.register.params import BsplineParams
 from phenofuse.register.transform import RegistrationError, Transform, apply_homography, normalise
 
 

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 
 from phenofuse.geometry import PinholeCamera
+from phenofuse.params.registration import DepthParams, EccParams
 from phenofuse.register.methods import MethodOutput, ecc_warp
-from phenofuse.register.params import DepthParams, EccParams
 from phenofuse.register.transform import RegistrationError, Transform, grey, warp_image
 
 _RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from phenofuse.register.params import DftParams, EccParams, FeatureParams
+from phenofuse.params.registration import DftParams, EccParams, FeatureParams
 from phenofuse.register.transform import (
     MethodUnavailableError,
     RegistrationError,

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from phenofuse.geometry import PinholeCamera
-from phenofuse.register.params import PlausibilityParams
+from phenofuse.params.registration import PlausibilityParams
 from phenofuse.register.transform import (
     BlackImageError,
     BlurredImageError,

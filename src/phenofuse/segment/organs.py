@@ -35,7 +35,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 
-from phenofuse.segment.params import OrganParams
+from phenofuse.params.organs import OrganParams
 from phenofuse.segment.plant import Threshold, excess_red, first_histogram_minimum
 
 __all__ = [

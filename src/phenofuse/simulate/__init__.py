@@ -13,9 +13,9 @@ SimulationParams
 See ``docs/simulator.md``.
 """
 
+from phenofuse.simulate.acquire import CaptureResult
 from phenofuse.simulate.api import simulate_capture
 from phenofuse.simulate.campaign import preset_params, simulate_campaign
-from phenofuse.simulate.capture import CaptureResult
 from phenofuse.simulate.params import SimulationParams
 
 __all__ = [

@@ -15,7 +15,7 @@ from datetime import date, datetime, time
 import numpy as np
 import pandas as pd
 
-from phenofuse.simulate.capture import CaptureResult, render_rig, scene_extent
+from phenofuse.simulate.acquire import CaptureResult, render_rig, scene_extent
 from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
 from phenofuse.simulate.light import light_at
 from phenofuse.simulate.params import SimulationParams

@@ -29,7 +29,7 @@ import pandas as pd
 from phenofuse.config import RigConfig
 from phenofuse.geometry import PinholeCamera, rotation_matrix
 from phenofuse.simulate import targets as tg
-from phenofuse.simulate.capture import band_irradiance, digitise, render_rig, scene_extent
+from phenofuse.simulate.acquire import band_irradiance, digitise, render_rig, scene_extent
 from phenofuse.simulate.light import Light, light_at
 from phenofuse.simulate.params import SensorParams, SimulationParams
 from phenofuse.simulate.render import ThermalInputs

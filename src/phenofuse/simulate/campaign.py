@@ -15,8 +15,8 @@ import tomli_w
 
 from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
 from phenofuse.simulate import targets as tg
+from phenofuse.simulate.acquire import CaptureResult, render_rig, scene_extent
 from phenofuse.simulate.api import vpd_kpa
-from phenofuse.simulate.capture import CaptureResult, render_rig, scene_extent
 from phenofuse.simulate.crop import (
     crop_state,
     daily_mean_temperature,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
 
 class SceneParams(Section):

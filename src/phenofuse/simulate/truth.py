@@ -14,7 +14,7 @@ import tifffile
 
 from phenofuse.geometry import PinholeCamera
 from phenofuse.simulate import scene as sc
-from phenofuse.simulate.capture import CaptureResult
+from phenofuse.simulate.acquire import CaptureResult
 
 ANGLE_BINS = np.arange(0.0, 91.0, 5.0)
 

@@ -5,9 +5,7 @@ Public API: :func:`stereo_capture` (one capture, what the pipeline step calls),
 :func:`left_points`, :func:`height_map`, :func:`height_traits`, :func:`leaf_angles`,
 :class:`StereoParams`, :class:`StereoInputError`.
 
-Names are imported lazily: :mod:`phenofuse.config` imports :mod:`phenofuse.stereo.params`
-while it is itself being imported, so this package must not import the geometry (which
-imports the configuration) at import time.
+Names are imported lazily, so that ``import phenofuse.stereo`` alone does not load OpenCV.
 """
 
 from __future__ import annotations
@@ -16,8 +14,8 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "StereoResult": "capture",
-    "stereo_capture": "capture",
+    "StereoResult": "measure",
+    "stereo_capture": "measure",
     "depth_from_disparity": "depth",
     "estimate_ground_distance": "depth",
     "height_map": "depth",
@@ -31,7 +29,7 @@ _EXPORTS = {
     "to_8bit_pair": "disparity",
     "yun_fill": "disparity",
     "StereoInputError": "errors",
-    "StereoParams": "params",
+    "StereoParams": "phenofuse.params.stereo",
     "Rectification": "rectify",
     "rectify_pair": "rectify",
 }
@@ -41,6 +39,7 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
-        module = importlib.import_module(f"phenofuse.stereo.{_EXPORTS[name]}")
+        where = _EXPORTS[name]
+        module = importlib.import_module(where if "." in where else f"phenofuse.stereo.{where}")
         return getattr(module, name)
     raise AttributeError(f"module 'phenofuse.stereo' has no attribute {name!r}")

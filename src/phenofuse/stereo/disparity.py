@@ -31,8 +31,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo.errors import StereoInputError
-from phenofuse.stereo.params import StereoParams
 
 _MODES = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,

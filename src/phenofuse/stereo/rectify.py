@@ -184,7 +184,7 @@ def rectify_pair(
         left one.
     alpha
         Free scaling of ``cv2.stereoRectify`` (1 = all pixels kept, the default as in
-        :class:`~phenofuse.stereo.params.StereoParams`; 0 = valid pixels only).
+        :class:`~phenofuse.params.stereo.StereoParams`; 0 = valid pixels only).
 
     Returns
     -------

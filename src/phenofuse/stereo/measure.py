@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from phenofuse.geometry import PinholeCamera
+from phenofuse.params.stereo import StereoParams
 from phenofuse.segment.plant import rgb_plant_mask
 from phenofuse.stereo.depth import estimate_ground_distance, height_map, left_points
 from phenofuse.stereo.descriptors import LeafAngles, Trait, height_traits, leaf_angles
@@ -19,7 +20,6 @@ from phenofuse.stereo.disparity import (
     to_8bit_pair,
 )
 from phenofuse.stereo.errors import StereoInputError
-from phenofuse.stereo.params import StereoParams
 from phenofuse.stereo.rectify import Rectification, rectify_pair
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
 
 class OrganParams(Section):

@@ -23,9 +23,9 @@ from phenofuse.ears.detector import (
 )
 from phenofuse.ears.masks import AssembledMask, assemble_masks
 from phenofuse.ears.merge import merge_boxes, nms
-from phenofuse.ears.params import EarParams
 from phenofuse.ears.segment import BoxMask, segment_boxes
 from phenofuse.ears.tiling import Tile, drop_edge_boxes, make_tiles, tile_image, tile_to_image
+from phenofuse.params.ears import EarParams
 
 __all__ = ["Detections", "EarResult", "detect_ears", "ears_capture", "to_uint8"]
 

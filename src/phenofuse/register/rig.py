@@ -16,6 +16,11 @@ import numpy as np
 
 from phenofuse.calibrate.ddtm import DdtmModel, geometric_ddtm
 from phenofuse.geometry import PinholeCamera
+from phenofuse.params.registration import (
+    BSPLINE_METHODS,
+    FEATURE_METHODS,
+    RegistrationParams,
+)
 from phenofuse.register import qa
 from phenofuse.register.bspline import register_bspline
 from phenofuse.register.depth import fill_depth_holes, register_depth
@@ -26,11 +31,6 @@ from phenofuse.register.methods import (
     register_dft,
     register_ecc,
     register_features,
-)
-from phenofuse.register.params import (
-    BSPLINE_METHODS,
-    FEATURE_METHODS,
-    RegistrationParams,
 )
 from phenofuse.register.transform import (
     MethodUnavailableError,

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import model_validator
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
 #: Every registration method known to the stage.
 METHODS = (

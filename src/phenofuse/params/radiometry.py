@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
 
 class RadiometryParams(Section):

@@ -15,9 +15,9 @@ from typing import Literal
 
 from pydantic import model_validator
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
-BUNDLED_MODEL = Path(__file__).parent / "models" / "earnet.onnx"
+BUNDLED_MODEL = Path(__file__).resolve().parents[1] / "ears" / "models" / "earnet.onnx"
 """The ear detector shipped with phenofuse (``[ears] model_path = "bundled"``)."""
 
 

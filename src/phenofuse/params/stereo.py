@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from phenofuse.config import Section, field
+from phenofuse.params.base import Section, field
 
 
 class StereoParams(Section):
