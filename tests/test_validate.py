@@ -180,3 +180,334 @@ def test_rgb_camera_without_channel_gains_is_a_warning(campaign):
 def test_channel_gains_are_checked(campaign):
     _edit_rig(campaign, "rgb_left", channel_gains=[1.0, 0.0, 1.0])
     _one(campaign, "rig.toml", "cameras.rgb_left", "channel_gains must be > 0")
+
+
+# --------------------------------------------------------------------------------------
+# Every problem of every file in one pass
+# --------------------------------------------------------------------------------------
+
+
+def _find(report, file: str, where: str, words: str, severity: str | None = None):
+    hits = [
+        p
+        for p in report.problems
+        if p.file.endswith(file)
+        and p.where == where
+        and words in p.message
+        and (severity is None or p.severity == severity)
+    ]
+    return hits[0] if hits else None
+
+
+def _need(report, file: str, where: str, words: str, severity: str | None = None):
+    hit = _find(report, file, where, words, severity)
+    assert hit is not None, (
+        f"no {severity or 'problem'} in {file} at {where!r} with {words!r}:\n"
+        + ("\n".join(map(str, report.problems)))
+    )
+    return hit
+
+
+def test_rig_error_does_not_hide_the_rest(campaign):
+    rig = campaign.parent / "rig.toml"
+    _edit(rig, "bit_depth = 10", "bit_depth = 100\nbandwith_nm = 12")  # error + typo in ms800
+    _edit(rig, 'right = "rgb_right"', 'right = "rgb_right"\nrigth = "rgb_right"')
+    (campaign.parent / "images" / "C003_rgb_left.tif").unlink()
+    (campaign.parent / "images" / "C002_ms800.tif").unlink()  # camera whose table has errors
+    tifffile.imwrite(
+        campaign.parent / "images" / "C004_rgb_right.tif",
+        np.zeros((10, 10, 3), np.uint16),
+        photometric="rgb",
+    )
+    report = validate_campaign(campaign)
+    _need(report, "rig.toml", "cameras.ms800.bit_depth", "less than or equal to 32", "error")
+    typo = _need(report, "rig.toml", "stereo.rigth", "did you mean 'right'?", "warning")
+    assert typo.fix == "rename it to 'right'"
+    _need(report, "rig.toml", "cameras.ms800.bandwith_nm", "did you mean 'bandwidth_nm'?")
+    _need(report, "captures.csv", "line 4, column 'rgb_left'", "not found", "error")
+    _need(report, "captures.csv", "line 3, column 'ms800'", "not found", "error")
+    # the valid cameras are still checked in full
+    _need(report, "captures.csv", "line 5, column 'rgb_right'", "rig.toml expects 160 x 128")
+    # the camera with errors is still a camera of the rig, not an unknown column
+    assert not [p for p in report.problems if "ms800" in p.where and "not a camera" in p.message]
+
+
+def test_campaign_error_does_not_hide_its_typos(campaign):
+    _edit(campaign, "latitude = 50.551", "latitude = 150.0")
+    _edit(campaign, "[stereo]", "[plant]\nexr_treshold = 0.1\n\n[stereo]")
+    (campaign.parent / "images" / "C003_rgb_left.tif").unlink()
+    report = validate_campaign(campaign)
+    _need(report, "campaign.toml", "site.latitude", "less than or equal to 90", "error")
+    _need(report, "campaign.toml", "plant.exr_treshold", "did you mean 'exr_threshold'?")
+    _need(report, "captures.csv", "line 4, column 'rgb_left'", "not found", "error")
+
+
+def test_stereo_names_checked_beside_a_camera_error(campaign):
+    rig = campaign.parent / "rig.toml"
+    _edit(rig, "bit_depth = 10", "bit_depth = 100")
+    _edit(rig, 'left = "rgb_left"', 'left = "rgb_lft"')
+    report = validate_campaign(campaign)
+    _need(report, "rig.toml", "cameras.ms800.bit_depth", "less than or equal to 32", "error")
+    _need(report, "rig.toml", "stereo.left", "'rgb_lft' is not a camera of the rig", "error")
+
+
+def test_unreadable_rig_still_checks_the_manifest(campaign):
+    _edit(campaign.parent / "rig.toml", 'master = "ms800"', 'master = "ms800')
+    (campaign.parent / "images" / "C003_rgb_left.tif").unlink()
+    _edit(campaign.parent / "captures.csv", "C001,P01,", "C001,P99,")
+    report = validate_campaign(campaign)
+    _need(report, "rig.toml", "", "invalid TOML", "error")
+    _need(report, "captures.csv", "line 4, column 'rgb_left'", "not found", "error")
+    _need(report, "captures.csv", "line 2, column 'plot_id'", "'P99' is not in plots.csv")
+    assert not [p for p in report.problems if "not a camera" in p.message]
+
+
+# --------------------------------------------------------------------------------------
+# [traits] indices
+# --------------------------------------------------------------------------------------
+
+
+def test_unknown_index_is_a_configuration_error(campaign):
+    _edit(campaign, "[stereo]", '[traits]\nindices = ["ndvi", "NDRE", "gndvi"]\n\n[stereo]')
+    report = validate_campaign(campaign)
+    gndvi = _need(report, "campaign.toml", "traits.indices", "'gndvi'", "error")
+    assert "ndvi, ndre, cirededge" in gndvi.message and gndvi.fix
+    upper = _need(report, "campaign.toml", "traits.indices", "'NDRE'", "error")
+    assert "did you mean 'ndre'?" in upper.message
+    assert not [p for p in report.errors if "unknown index 'ndvi'" in p.message]
+    assert not gndvi.where.startswith("line ")  # stops the run: the step would fail on it
+
+
+# --------------------------------------------------------------------------------------
+# Exposures
+# --------------------------------------------------------------------------------------
+
+
+def test_exposure_in_milliseconds_message(campaign):
+    _edit(campaign.parent / "captures.csv", ",0.0088,", ",12,")
+    err = _need(report := validate_campaign(campaign), "captures.csv",
+                "line 2, column 'exposure_ms800'", "", "error")  # fmt: skip
+    assert "exposures are in seconds: 12 looks like milliseconds (0.012 s)" in err.message
+    assert "0.012" in err.fix
+    assert report.errors == [err]
+
+
+def test_exposure_over_one_second_is_a_warning(campaign):
+    _edit(
+        campaign.parent / "captures.csv", ",0.001,0.001,images/ils.csv", ",2.5,0.001,images/ils.csv"
+    )
+    report = validate_campaign(campaign)
+    assert report.ok, [str(p) for p in report.errors]
+    w = _need(report, "captures.csv", "line 2, column 'exposure_rgb_left'", "", "warning")
+    assert "2.5 looks like milliseconds (0.0025 s)" in w.message and w.fix
+
+
+@pytest.mark.parametrize("value", ["0", "-0.004"])
+def test_non_positive_exposure_is_an_error(campaign, value):
+    _edit(campaign.parent / "captures.csv", ",0.0088,", f",{value},")
+    _need(validate_campaign(campaign), "captures.csv", "line 2, column 'exposure_ms800'",
+          "must be > 0", "error")  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------
+# Image content: bit depth, thermal, band centres
+# --------------------------------------------------------------------------------------
+
+
+def _images(campaign: Path, sensor: str) -> list[Path]:
+    return sorted((campaign.parent / "images").glob(f"C*_{sensor}.tif"))
+
+
+def test_bit_depth_below_the_data_is_an_error(campaign):
+    for img in _images(campaign, "ms800"):  # 16-bit data, rig.toml says 10 bits
+        data = tifffile.imread(img).astype(np.uint16) * 40
+        data[0, 0] = 40000
+        tifffile.imwrite(img, data)
+    report = validate_campaign(campaign)
+    err = _need(report, "rig.toml", "cameras.ms800.bit_depth", "values up to 40000", "error")
+    assert "saturated" in err.message and "bit_depth = 16" in err.fix
+    assert "fix: set bit_depth = 16" in str(err)
+    quick = validate_campaign(campaign, check_images=False)
+    assert not [p for p in quick.problems if "bit_depth" in p.where]
+
+
+def test_one_image_above_full_scale_is_a_row_problem(campaign):
+    img = campaign.parent / "images" / "C003_ms800.tif"  # sampled: C001, C003, C004
+    data = tifffile.imread(img)
+    data[0, 0] = 5000
+    tifffile.imwrite(img, data)
+    report = validate_campaign(campaign)
+    err = _need(report, "captures.csv", "line 4, column 'ms800'", "exceed the full scale 1023")
+    assert err.severity == "error"
+    assert not [p for p in report.problems if p.where == "cameras.ms800.bit_depth"]
+
+
+def test_uint8_images_with_12_bit_depth_are_a_warning(campaign):
+    for img in _images(campaign, "rgb_left"):
+        tifffile.imwrite(img, (tifffile.imread(img) // 16).astype(np.uint8), photometric="rgb")
+    report = validate_campaign(campaign)
+    assert report.ok, [str(p) for p in report.errors]
+    w = _need(report, "rig.toml", "cameras.rgb_left.bit_depth", "uint8", "warning")
+    assert "bit_depth = 12" in w.message and "bit_depth = 8" in w.fix
+
+
+def test_data_in_the_bottom_bits_is_a_warning(campaign):
+    _edit_rig(campaign, "ms800", bit_depth=16)  # the images are 10-bit
+    report = validate_campaign(campaign)
+    assert report.ok
+    w = _need(report, "rig.toml", "cameras.ms800.bit_depth", "of the full scale 65535", "warning")
+    assert "bit_depth = 10" in w.fix
+
+
+def _add_thermal(campaign: Path, make, bit_depth: int | None = None) -> None:
+    """A thermal camera in rig.toml and a thermal column whose images ``make(i)`` draws."""
+    import tomllib
+
+    import tomli_w
+
+    rig_path = campaign.parent / "rig.toml"
+    rig = tomllib.loads(rig_path.read_text())
+    cam = {"kind": "thermal", "width": 40, "height": 30, "hfov_deg": 33.0}
+    if bit_depth is not None:
+        cam["bit_depth"] = bit_depth
+    rig["cameras"]["thermal"] = cam
+    rig_path.write_text(tomli_w.dumps(rig))
+    cap = campaign.parent / "captures.csv"
+    lines = cap.read_text().splitlines()
+    lines[0] += ",thermal"
+    for i in range(1, len(lines)):
+        name = f"images/T{i}.tif"
+        tifffile.imwrite(campaign.parent / name, make(i))
+        lines[i] += f",{name}"
+    cap.write_text("\n".join(lines) + "\n")
+
+
+def _celsius(i: int) -> np.ndarray:
+    return (22.0 + np.random.default_rng(i).normal(0, 1.5, (30, 40))).astype(np.float32)
+
+
+def test_float_celsius_thermal_is_clean(campaign):
+    _add_thermal(campaign, _celsius)
+    report = validate_campaign(campaign)
+    assert report.ok and not [p for p in report.problems if "thermal" in p.where], [
+        str(p) for p in report.problems
+    ]
+
+
+def test_float_thermal_with_bit_depth_is_an_error(campaign):
+    _add_thermal(campaign, _celsius, bit_depth=14)
+    err = _need(validate_campaign(campaign), "rig.toml", "cameras.thermal.bit_depth", "°C", "error")
+    assert "judge it black" in err.message and "remove bit_depth" in err.fix
+
+
+def test_integer_thermal_counts_are_an_error(campaign):
+    _add_thermal(campaign, lambda i: np.full((30, 40), 7400 + i, np.uint16))
+    err = _need(validate_campaign(campaign), "captures.csv", "line 2, column 'thermal'",
+                "raw counts", "error")  # fmt: skip
+    assert "uint16" in err.message and "float32 °C" in err.fix
+
+
+def test_kelvin_thermal_is_a_warning(campaign):
+    _add_thermal(campaign, lambda i: _celsius(i) + np.float32(273.15))
+    report = validate_campaign(campaign)
+    assert report.ok
+    w = _need(report, "captures.csv", "line 2, column 'thermal'", "Kelvin?", "warning")
+    assert "273.15" in w.fix
+
+
+_XMP = (
+    '<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF '
+    'xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description '
+    'xmlns:Camera="http://pix4d.com/1.0"><Camera:BandName>NIR</Camera:BandName>'
+    "<Camera:CentralWavelength>{nm}</Camera:CentralWavelength>"
+    "<Camera:WavelengthFWHM>40</Camera:WavelengthFWHM></rdf:Description></rdf:RDF></x:xmpmeta>"
+)
+
+
+def _with_band_metadata(campaign: Path, nm: float, json_description: bool = False) -> None:
+    for img in _images(campaign, "ms800"):
+        data = tifffile.imread(img)
+        if json_description:
+            tifffile.imwrite(img, data, description=f'{{"band_nm": {nm}}}')
+        else:
+            xmp = _XMP.format(nm=nm).encode()
+            tifffile.imwrite(img, data, extratags=[(700, 1, len(xmp), xmp, True)])
+
+
+def test_band_centre_in_xmp_differs_from_rig(campaign):
+    _with_band_metadata(campaign, 842)  # rig.toml: 800 nm, 10 nm wide
+    report = validate_campaign(campaign)
+    assert report.ok
+    w = _need(report, "rig.toml", "cameras.ms800.band_nm", "842 nm", "warning")
+    assert "XMP Camera:CentralWavelength" in w.message and "± 5 nm" in w.message
+    assert "band_nm = 842 and bandwidth_nm = 40" in w.fix
+
+
+def test_band_centre_within_half_the_bandwidth_is_fine(campaign):
+    _with_band_metadata(campaign, 804)
+    report = validate_campaign(campaign)
+    assert not [p for p in report.problems if "band_nm" in p.where]
+
+
+def test_band_centre_in_json_description(campaign):
+    _with_band_metadata(campaign, 720, json_description=True)
+    _need(validate_campaign(campaign), "rig.toml", "cameras.ms800.band_nm", "720 nm", "warning")
+
+
+def test_image_reads_are_bounded(campaign, monkeypatch):
+    import phenofuse.validate as v
+
+    calls: list[Path] = []
+    real = v.image_summary
+    monkeypatch.setattr(v, "image_summary", lambda p: calls.append(p) or real(p))
+    monkeypatch.setattr(v, "IMAGES_PER_SENSOR", 2)
+    validate_campaign(campaign)
+    assert len(calls) == 3 * 2  # 3 sensors x 2 of their 4 images: the first and the last
+    assert {p.name for p in calls if "ms800" in p.name} == {"C001_ms800.tif", "C004_ms800.tif"}
+    calls.clear()
+    shapes: list[Path] = []
+    monkeypatch.setattr(v, "image_shape", lambda p: shapes.append(p))
+    validate_campaign(campaign, check_images=False)
+    assert calls == [] and shapes == []
+
+
+# --------------------------------------------------------------------------------------
+# fix texts, row-level plot problems
+# --------------------------------------------------------------------------------------
+
+
+def test_problem_text_with_and_without_fix():
+    from phenofuse.validate import Problem
+
+    bare = Problem("error", "rig.toml", "cameras.ms800.bit_depth", "too small")
+    assert str(bare) == "error: rig.toml [cameras.ms800.bit_depth]: too small"
+    fixed = Problem("error", "rig.toml", "", "too small", "set bit_depth = 16")
+    assert str(fixed) == "error: rig.toml: too small; fix: set bit_depth = 16"
+
+
+def test_cli_prints_the_fix(campaign):
+    _edit(campaign.parent / "captures.csv", ",0.0088,", ",12,")
+    res = CliRunner().invoke(app, ["validate", str(campaign)])
+    assert res.exit_code == 2
+    out = " ".join(res.output.split())  # the console wraps long lines
+    assert "looks like milliseconds" in out and "fix: write 0.012 in exposure_ms800" in out
+
+
+def test_unknown_plot_is_a_row_level_error(campaign):
+    _edit(campaign.parent / "captures.csv", "C002,P02,", "C002,P99,")
+    _edit(campaign.parent / "rig.toml", "bit_depth = 10", "bit_depth = 100")  # rig with errors
+    report = validate_campaign(campaign)
+    hits = [p for p in report.problems if "'P99'" in p.message]
+    assert len(hits) == 1, [str(p) for p in report.problems]
+    (p,) = hits
+    assert (p.severity, p.where) == ("error", "line 3, column 'plot_id'") and p.fix
+
+
+def test_a_retired_rig_key_says_what_replaced_it(tmp_path):
+    example = Path(__file__).resolve().parents[1] / "examples" / "tiny"
+    shutil.copytree(example, tmp_path / "tiny", ignore=shutil.ignore_patterns("results"))
+    rig = tmp_path / "tiny" / "rig.toml"
+    rig.write_text(rig.read_text().replace("[stereo]\n", '[stereo]\ncalibration = "pair.json"\n'))
+    report = validate_campaign(tmp_path / "tiny" / "campaign.toml", check_images=False)
+    (p,) = [p for p in report.warnings if p.where == "stereo.calibration"]
+    assert "calibrate stereo" in p.message and p.fix.startswith("remove the key")

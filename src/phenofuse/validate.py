@@ -1,21 +1,41 @@
 """Validation of a whole campaign folder, reporting every problem at once.
 
-Each :class:`Problem` names the file, the key or CSV line/column, and what was expected.
-``phenofuse validate campaign.toml`` prints them and exits with code 2 when any is an error.
+Each :class:`Problem` names the file, the key or CSV line/column, what was expected and, where
+one is known, the fix.  ``phenofuse validate campaign.toml`` prints them and exits with code 2
+when any is an error.
+
+Every file is checked as far as it can be: a table of ``campaign.toml`` or ``rig.toml`` with an
+error is reported and left out, and the rest (the other cameras, the manifest, the images) is
+still checked against what did parse.  A problem whose ``where`` starts with ``"line "``
+concerns one CSV row (the run flags that capture and goes on); the others are
+configuration-level (an error among them stops ``phenofuse run``).
 """
 
 from __future__ import annotations
 
+import copy
 import difflib
+import json
+import math
+import re
 import tomllib
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from phenofuse.capture import parse_manifest
-from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
-from phenofuse.io.images import image_shape
+from phenofuse.config import (
+    SENSOR_NAME_PATTERN,
+    CameraConfig,
+    CampaignConfig,
+    PanelConfig,
+    RigConfig,
+    StereoPairConfig,
+)
+from phenofuse.io.images import ImageSummary, image_shape, image_summary
 from phenofuse.io.tables import (
     CAPTURE_COLUMNS,
     CAPTURE_OPTIONAL,
@@ -27,6 +47,21 @@ from phenofuse.io.tables import (
     parse_time,
     read_table,
 )
+
+#: Images whose pixels are read per sensor for the plausibility checks (spread evenly over
+#: the manifest), and at most in all: validation stays fast (it runs before every run).
+IMAGES_PER_SENSOR = 3
+MAX_IMAGE_READS = 24
+#: Longest plausible exposure of an RGB or multispectral camera in the field (s).
+MAX_EXPOSURE_S = {"rgb": 1.0, "mono": 1.0}
+#: The run ignores exposures above this (``phenofuse.capture.parse_manifest``).
+RUN_MAX_EXPOSURE_S = 10.0
+#: Plausible temperatures of a canopy or panel in a thermal image (°C).
+THERMAL_RANGE_C = (-40.0, 80.0)
+#: Usual sensor bit depths, the first that holds the data is suggested.
+_BIT_DEPTHS = (8, 10, 12, 14, 16)
+#: Required tables of campaign.toml replaced by placeholders while the rest is checked.
+_CAMPAIGN_PLACEHOLDERS = {"campaign": {"name": "?"}, "site": {"latitude": 0.0, "longitude": 0.0}}
 
 
 @dataclass(frozen=True)
@@ -43,16 +78,20 @@ class Problem:
         Key (``site.latitude``) or location (``line 4, column 'ms800'``), or ``""``.
     message : str
         What is wrong and what was expected.
+    fix : str
+        What to do about it, or ``""``.
     """
 
     severity: str
     file: str
     where: str
     message: str
+    fix: str = ""
 
     def __str__(self) -> str:
         loc = f" [{self.where}]" if self.where else ""
-        return f"{self.severity}: {self.file}{loc}: {self.message}"
+        text = f"{self.severity}: {self.file}{loc}: {self.message}"
+        return f"{text}; fix: {self.fix}" if self.fix else text
 
 
 @dataclass
@@ -92,13 +131,22 @@ def _load_toml(path: Path, problems: list[Problem]) -> dict | None:
     return None
 
 
-def _model(
+# --------------------------------------------------------------------------------------
+# TOML files: schema errors, unknown keys, and the valid rest of a file with errors
+# --------------------------------------------------------------------------------------
+
+
+def _validated(
     cls: type[BaseModel], data: dict, path: Path, problems: list[Problem]
-) -> BaseModel | None:
+) -> tuple[BaseModel | None, list[dict]]:
+    """The model of ``data`` (None on errors, each reported) and pydantic's error list;
+    unknown keys are reported either way."""
+    obj, errors = None, []
     try:
         obj = cls.model_validate(data)
     except ValidationError as exc:
-        for err in exc.errors():
+        errors = exc.errors()
+        for err in errors:
             where = _key(err["loc"])
             msg = err["msg"].removeprefix("Value error, ")
             got = err.get("input")
@@ -107,27 +155,217 @@ def _model(
             elif not isinstance(got, dict):
                 msg = f"{msg} (got {got!r})"
             problems.append(Problem("error", str(path), where, msg))
-        return None
-    _unknown_keys(obj, path, problems, ())
-    return obj
+    _unknown_keys(cls, data, path, problems, ())
+    return obj, errors
 
 
-def _unknown_keys(obj: BaseModel, path: Path, problems: list[Problem], prefix: tuple) -> None:
-    """Warn about keys the models do not know (typos), with a suggestion."""
-    extra = obj.model_extra or {}
-    known = list(type(obj).model_fields)
-    for key in extra:
-        close = difflib.get_close_matches(key, known, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else " (kept, not used by phenofuse)"
-        problems.append(Problem("warning", str(path), _key(prefix + (key,)), f"unknown key{hint}"))
-    for name in known:
-        value = getattr(obj, name)
-        if isinstance(value, BaseModel):
-            _unknown_keys(value, path, problems, prefix + (name,))
-        elif isinstance(value, dict):
-            for k, v in value.items():
-                if isinstance(v, BaseModel):
-                    _unknown_keys(v, path, problems, prefix + (name, k))
+def _model_of(annotation) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in typing.get_args(annotation):
+        sub = _model_of(arg)
+        if sub is not None:
+            return sub
+    return None
+
+
+#: Keys phenofuse no longer reads: (message, fix) instead of a plain "unknown key".
+RETIRED_KEYS: dict[str, tuple[str, str]] = {
+    "stereo.calibration": (
+        "not read: 'phenofuse calibrate stereo' writes the pair's calibration (intrinsics, "
+        "distortion, pose) into the [cameras.NAME] tables of rig.toml itself",
+        "remove the key; run 'phenofuse calibrate stereo --rig rig.toml ...' to calibrate",
+    ),
+}
+
+
+def _unknown_keys(
+    cls: type[BaseModel], data: dict, path: Path, problems: list[Problem], prefix: tuple
+) -> None:
+    """Warn about keys the models do not know (typos), with a suggestion.
+
+    Works on the TOML data, not on a validated model, so that a file with errors still gets
+    its typos reported.
+    """
+    fields = cls.model_fields
+    for key, value in data.items():
+        info = fields.get(key)
+        if info is None:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            retired = RETIRED_KEYS.get(_key(prefix + (key,)))
+            if retired:
+                msg, fix = retired
+            elif close:
+                msg, fix = f"unknown key; did you mean {close[0]!r}?", f"rename it to {close[0]!r}"
+            else:
+                msg, fix = "unknown key (kept, not used by phenofuse)", ""
+            problems.append(Problem("warning", str(path), _key(prefix + (key,)), msg, fix))
+            continue
+        sub = _model_of(info.annotation)
+        if sub is None or not isinstance(value, dict):
+            continue
+        if typing.get_origin(info.annotation) is dict:  # [cameras.NAME], [targets.NAME]
+            for name, table in value.items():
+                if isinstance(table, dict):
+                    _unknown_keys(sub, table, path, problems, prefix + (key, name))
+        else:
+            _unknown_keys(sub, value, path, problems, prefix + (key,))
+
+
+def _salvage(
+    cls: type[BaseModel],
+    data: dict,
+    placeholders: dict | None = None,
+    model_level: tuple[str, ...] = (),
+) -> BaseModel | None:
+    """The model of the valid part of ``data``: the keys with errors are dropped (their
+    default applies; a required table gets its placeholder), so the rest can be checked.
+
+    ``model_level`` are the keys dropped for an error of the whole model (a cross-key rule).
+    Errors met here are not reported (:func:`_validated` reported the file's own).
+    """
+    placeholders = placeholders or {}
+    data = copy.deepcopy(data)
+    for _ in range(32):
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            errors = exc.errors()
+        changed = False
+        for err in errors:
+            loc = tuple(err["loc"])
+            if err["type"] == "missing":
+                if len(loc) == 1:
+                    if loc[0] not in placeholders:
+                        return None
+                    data[loc[0]] = copy.deepcopy(placeholders[loc[0]])
+                    changed = True
+                    continue
+                loc = loc[:-1]  # a required key is missing: drop its table
+            if not loc:
+                for key in model_level:
+                    changed |= data.pop(key, None) is not None
+                continue
+            changed |= _drop(data, loc)
+        if not changed:
+            return None
+    return None
+
+
+def _drop(data: dict, loc: tuple) -> bool:
+    """Remove the key at ``loc`` (a position inside a list removes the list); False when it
+    is gone already (an earlier error removed it or a table above it)."""
+    node, parent, last = data, None, None
+    for key in loc:
+        if not isinstance(node, dict):
+            break  # inside a list or a value: drop the key that holds it
+        if key not in node:
+            return False
+        parent, last, node = node, key, node[key]
+    if parent is None:
+        return False
+    del parent[last]
+    return True
+
+
+def _load_rig(
+    data: dict, path: Path, problems: list[Problem]
+) -> tuple[RigConfig, dict[str, str | None]]:
+    """The rig of ``rig.toml`` and its unverified cameras.
+
+    With errors, every ``[cameras.NAME]`` table is kept or left out on its own: the returned
+    rig holds the valid cameras (and the other valid tables); the cameras left out are
+    returned as ``{name: kind or None}``, so that their manifest columns are still checked as
+    far as possible (the files exist) and not taken for unknown columns.
+    """
+    rig, errors = _validated(RigConfig, data, path, problems)
+    if rig is not None:
+        return rig, {}
+    raw = data.get("cameras") if isinstance(data.get("cameras"), dict) else {}
+    named = {n: t for n, t in raw.items() if re.match(SENSOR_NAME_PATTERN, str(n))}
+    rig = _salvage(RigConfig, {**data, "cameras": named}, model_level=("stereo",))
+    if rig is None:
+        rig = RigConfig.model_construct(cameras={}, stereo=None)
+    stereo = data.get("stereo")
+    if isinstance(stereo, dict) and not any(not e["loc"] for e in errors):
+        # The stereo rule of RigConfig only runs once every camera is valid: apply it here.
+        for side in ("left", "right"):
+            name = stereo.get(side, StereoPairConfig.model_fields[side].default)
+            if isinstance(name, str) and name not in raw:
+                problems.append(
+                    Problem(
+                        "error",
+                        str(path),
+                        f"stereo.{side}",
+                        f"stereo.{side} = {name!r} is not a camera of the rig "
+                        f"(cameras: {', '.join(map(str, raw)) or 'none'})",
+                    )
+                )
+    unverified = {}
+    for name, table in raw.items():
+        if name not in rig.cameras:
+            kind = table.get("kind") if isinstance(table, dict) else None
+            unverified[str(name)] = kind if isinstance(kind, str) else None
+    return rig, unverified
+
+
+def _check_indices(cfg: CampaignConfig, path: Path, problems: list[Problem]) -> None:
+    """``[traits] indices`` must name indices of the registry (the run looks each up)."""
+    from phenofuse.traits.indices import INDICES
+
+    names = list(INDICES)
+    for name in cfg.traits.indices:
+        if name in INDICES:
+            continue
+        close = difflib.get_close_matches(str(name).lower(), names, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        problems.append(
+            Problem(
+                "error",
+                str(path),
+                "traits.indices",
+                f"unknown index {name!r} (available: {', '.join(names)}){hint}",
+                f"keep only {', '.join(names)} in [traits] indices",
+            )
+        )
+
+
+def _check_rig(
+    rig: RigConfig, unverified: dict[str, str | None], rig_path: Path, problems: list[Problem]
+) -> None:
+    if rig.master not in rig.cameras and rig.master not in unverified:
+        problems.append(
+            Problem(
+                "warning",
+                str(rig_path),
+                "master",
+                f"master camera {rig.master!r} is not among the cameras; the reference "
+                f"frame will be {rig.reference!r}",
+            )
+        )
+    for name, cam in rig.cameras.items():
+        if cam.kind == "rgb" and cam.channel_gains is None:
+            problems.append(
+                Problem(
+                    "warning",
+                    str(rig_path),
+                    f"cameras.{name}.channel_gains",
+                    "not set: Excess Red on raw digital numbers with an adaptive threshold, "
+                    "which fails once the canopy closes; measure them from a grey card with "
+                    "`phenofuse calibrate white-balance` (docs/data-format.md)",
+                )
+            )
+        if cam.filter_curve:
+            fc = rig_path.parent / cam.filter_curve
+            if not fc.is_file():
+                problems.append(
+                    Problem(
+                        "error",
+                        str(rig_path),
+                        f"cameras.{name}.filter_curve",
+                        f"{fc} does not exist",
+                    )
+                )
 
 
 def _columns(df, required, path: Path, problems: list[Problem], what: str) -> bool:
@@ -144,35 +382,44 @@ def _columns(df, required, path: Path, problems: list[Problem], what: str) -> bo
     return not missing
 
 
+# --------------------------------------------------------------------------------------
+# The campaign
+# --------------------------------------------------------------------------------------
+
+
 def validate_campaign(path: str | Path, check_images: bool = True) -> ValidationReport:
     """Check a campaign completely and return every problem found.
 
-    Checks: TOML syntax and schema of ``campaign.toml`` / ``rig.toml`` / ``panel.toml``;
-    that every path exists; manifest columns against the rig's sensors; every row (ids,
-    duplicates, times with offsets, kinds, plots, exposures and their units, image files,
-    image sizes against the rig); the plots, weather and references tables.
+    Checks: TOML syntax and schema of ``campaign.toml`` / ``rig.toml`` / ``panel.toml``
+    (each camera on its own), unknown keys, ``[traits] indices``; that every path exists;
+    manifest columns against the rig's sensors; every row (ids, duplicates, times with
+    offsets, kinds, plots, exposures and their units, image files, image sizes against the
+    rig); a sample of the images' pixels (bit depth against the values, thermal images in
+    °C, band centres in the metadata); the plots, weather and references tables.
 
     Parameters
     ----------
     path
         ``campaign.toml``.
     check_images
-        Read every image header to compare its size with ``rig.toml``.
+        Read the image headers (sizes against ``rig.toml``) and the pixels of a few images
+        per sensor (at most :data:`MAX_IMAGE_READS`); False reads no image.
     """
     problems: list[Problem] = []
     path = Path(path).resolve()
     data = _load_toml(path, problems)
     if data is None:
         return ValidationReport(problems)
-    cfg = _model(CampaignConfig, data, path, problems)
+    cfg, _ = _validated(CampaignConfig, data, path, problems)
     if cfg is None:
         # Keep going with what is valid, so that every problem is reported at once.
-        cfg = _fallback_config(data)
+        cfg = _salvage(CampaignConfig, data, _CAMPAIGN_PLACEHOLDERS)
         if cfg is None:
             return ValidationReport(problems)
     cfg._source = path
+    _check_indices(cfg, path, problems)
 
-    def resolved(key: str, value: str | None, required: bool) -> Path | None:
+    def resolved(key: str, value: str | None) -> Path | None:
         p = cfg.resolve(value)
         if p is None:
             return None
@@ -188,54 +435,21 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
             return None
         return p
 
-    rig_path = resolved("rig", cfg.paths.rig, True)
-    rig = None
+    rig_path = resolved("rig", cfg.paths.rig)
+    rig, unverified = None, None
     if rig_path is not None:
         rig_data = _load_toml(rig_path, problems)
         if rig_data is not None:
-            rig = _model(RigConfig, rig_data, rig_path, problems)
-    if rig is not None:
-        if rig.master not in rig.cameras:
-            problems.append(
-                Problem(
-                    "warning",
-                    str(rig_path),
-                    "master",
-                    f"master camera {rig.master!r} is not among the cameras; the reference "
-                    f"frame will be {rig.reference!r}",
-                )
-            )
-        for name, cam in rig.cameras.items():
-            if cam.kind == "rgb" and cam.channel_gains is None:
-                problems.append(
-                    Problem(
-                        "warning",
-                        str(rig_path),
-                        f"cameras.{name}.channel_gains",
-                        "not set: Excess Red on raw digital numbers with an adaptive threshold, "
-                        "which fails once the canopy closes; measure them from a grey card with "
-                        "`phenofuse calibrate white-balance` (docs/data-format.md)",
-                    )
-                )
-            if cam.filter_curve:
-                fc = rig_path.parent / cam.filter_curve
-                if not fc.is_file():
-                    problems.append(
-                        Problem(
-                            "error",
-                            str(rig_path),
-                            f"cameras.{name}.filter_curve",
-                            f"{fc} does not exist",
-                        )
-                    )
-    panel_path = resolved("panel", cfg.paths.panel, False)
+            rig, unverified = _load_rig(rig_data, rig_path, problems)
+            _check_rig(rig, unverified, rig_path, problems)
+    panel_path = resolved("panel", cfg.paths.panel)
     if panel_path is not None:
         pdata = _load_toml(panel_path, problems)
         if pdata is not None:
-            _model(PanelConfig, pdata, panel_path, problems)
+            _validated(PanelConfig, pdata, panel_path, problems)
 
     plot_ids: set[str] | None = None
-    plots_path = resolved("plots", cfg.paths.plots, True)
+    plots_path = resolved("plots", cfg.paths.plots)
     if plots_path is not None:
         try:
             plots = read_table(plots_path)
@@ -280,20 +494,22 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
                             )
                         )
 
-    cap_path = resolved("captures", cfg.paths.captures, True)
-    if cap_path is not None and rig is not None:
+    cap_path = resolved("captures", cfg.paths.captures)
+    if cap_path is not None:
         try:
             manifest = read_table(cap_path)
         except TableError as exc:
             problems.append(Problem("error", str(cap_path), "", str(exc)))
         else:
-            _validate_manifest(manifest, cfg, rig, cap_path, plot_ids, problems, check_images)
+            _validate_manifest(
+                manifest, cfg, rig, unverified, rig_path, cap_path, plot_ids, problems, check_images
+            )
 
     for key, required, what in (
         ("weather", WEATHER_COLUMNS, "weather table"),
         ("references", REFERENCE_COLUMNS, "reference table"),
     ):
-        p = resolved(key, getattr(cfg.paths, key), False)
+        p = resolved(key, getattr(cfg.paths, key))
         if p is None:
             continue
         try:
@@ -310,40 +526,55 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
     return ValidationReport(problems)
 
 
-def _fallback_config(data: dict) -> CampaignConfig | None:
-    """A configuration built from the valid parts of a campaign.toml with errors."""
-    from phenofuse.config import CampaignInfo, PathsConfig, SiteConfig
-
-    try:
-        paths = PathsConfig.model_validate(data.get("paths", {}))
-    except ValidationError:
-        return None
-    return CampaignConfig.model_construct(
-        campaign=CampaignInfo.model_construct(name="?"),
-        site=SiteConfig.model_construct(
-            latitude=0.0, longitude=0.0, elevation_m=0.0, timezone="UTC"
-        ),
-        paths=paths,
-    )
-
-
 def _parse_date(value: str):
     from datetime import date
 
     return date.fromisoformat(value)
 
 
-def _validate_manifest(df, cfg, rig, cap_path, plot_ids, problems, check_images) -> None:
+# --------------------------------------------------------------------------------------
+# The manifest
+# --------------------------------------------------------------------------------------
+
+
+def _validate_manifest(
+    df,
+    cfg: CampaignConfig,
+    rig: RigConfig | None,
+    unverified: dict[str, str | None] | None,
+    rig_path: Path | None,
+    cap_path: Path,
+    plot_ids: set[str] | None,
+    problems: list[Problem],
+    check_images: bool,
+) -> None:
+    """Columns, rows, exposures and images of ``captures.csv``.
+
+    ``rig`` holds the cameras that are fully described; ``unverified`` the cameras of
+    ``rig.toml`` whose table has errors (``{name: kind or None}``): their image files are
+    checked to exist, nothing more.  Without any rig (``rig.toml`` missing or not TOML), every
+    column that is not a standard one is taken for an unverified camera.
+    """
     f = str(cap_path)
     if not _columns(df, CAPTURE_COLUMNS, cap_path, problems, "capture manifest"):
         return
-    known = set(CAPTURE_COLUMNS) | set(CAPTURE_OPTIONAL) | set(rig.cameras)
-    known |= {f"exposure_{s}" for s in rig.cameras}
+    standard = set(CAPTURE_COLUMNS) | set(CAPTURE_OPTIONAL)
+    guessed = rig is None
+    if rig is None:
+        rig = RigConfig.model_construct(cameras={}, stereo=None)
+        unverified = {
+            c: None for c in df.columns if c not in standard and not c.startswith("exposure_")
+        }
+    unverified = unverified or {}
+    kinds: dict[str, str | None] = {n: c.kind for n, c in rig.cameras.items()} | unverified
+    known = standard | set(kinds) | {f"exposure_{s}" for s in kinds}
+    cameras = ", ".join(kinds) or "none"
     for col in df.columns:
         if col in known:
             continue
         close = difflib.get_close_matches(col, sorted(known), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
+        fix = f"rename the column to {close[0]!r}" if close else ""
         if col.startswith("exposure_"):
             problems.append(
                 Problem(
@@ -351,7 +582,8 @@ def _validate_manifest(df, cfg, rig, cap_path, plot_ids, problems, check_images)
                     f,
                     f"column {col!r}",
                     f"exposure column for {col[9:]!r}, which is not a camera of "
-                    f"rig.toml (cameras: {', '.join(rig.cameras)}){hint}",
+                    f"rig.toml (cameras: {cameras}){hint}",
+                    fix,
                 )
             )
         elif df[col].str.lower().str.endswith((".tif", ".tiff")).any():
@@ -361,73 +593,85 @@ def _validate_manifest(df, cfg, rig, cap_path, plot_ids, problems, check_images)
                     f,
                     f"column {col!r}",
                     f"holds image paths but {col!r} is not a camera of rig.toml "
-                    f"(cameras: {', '.join(rig.cameras)}){hint}",
+                    f"(cameras: {cameras}){hint}",
+                    fix,
                 )
             )
         else:
             problems.append(
-                Problem("warning", f, f"column {col!r}", f"unknown column, ignored{hint}")
+                Problem("warning", f, f"column {col!r}", f"unknown column, ignored{hint}", fix)
             )
-    for s in rig.cameras:
-        if s not in df.columns:
-            problems.append(
-                Problem(
-                    "warning", f, "header", f"no column for rig camera {s!r}: no capture has it"
+    if not guessed:
+        for s in kinds:
+            if s not in df.columns:
+                problems.append(
+                    Problem(
+                        "warning", f, "header", f"no column for rig camera {s!r}: no capture has it"
+                    )
                 )
-            )
     captures, issues = parse_manifest(df, rig, cfg.root, cfg.site, plot_ids, cap_path.name)
     for issue in issues:
+        if issue.reason.startswith("manifest:exposure"):
+            continue  # checked below, for every camera kind
+        fix = ""
+        if issue.reason == "manifest:plot_id" and "not in plots.csv" in issue.message:
+            fix = "add the plot to plots.csv or correct plot_id"
         problems.append(
             Problem(
                 "error",
                 f,
                 f"line {issue.line}, column {issue.column!r}",
                 issue.message.split(": ", 1)[1],
+                fix,
             )
         )
-    times = []
+    samples: dict[str, list[tuple[int, Path]]] = {s: [] for s in rig.cameras}
     for cap in captures:
-        times.append(cap.time)
-        for sensor, img in cap.images.items():
+        row = df.loc[cap.line - 2]
+        images = dict(cap.images)
+        for s in unverified:
+            cell = row.get(s, "") if s in df.columns else ""
+            if cell:
+                p = Path(cell).expanduser()
+                images[s] = p if p.is_absolute() else cfg.root / p
+        for sensor, img in images.items():
             where = f"line {cap.line}, column {sensor!r}"
             if not img.is_file():
-                problems.append(Problem("error", f, where, f"image {img} not found"))
-                continue
-            cam = rig.cameras[sensor]
-            if check_images:
-                try:
-                    shape = image_shape(img)
-                except Exception as exc:
-                    problems.append(
-                        Problem("error", f, where, f"{img} is not a readable TIFF ({exc})")
-                    )
-                    continue
-                if cam.kind == "rgb" and len(shape) == 3 and shape[0] == 3:
-                    shape = shape[1:] + shape[:1]
-                if tuple(shape[:2]) != (cam.height, cam.width):
-                    problems.append(
-                        Problem(
-                            "error",
-                            f,
-                            where,
-                            f"{img.name} is {shape[1]} x {shape[0]} px; rig.toml "
-                            f"expects {cam.width} x {cam.height} for {sensor}",
-                        )
-                    )
-            if (
-                cam.kind != "thermal"
-                and f"exposure_{sensor}" in df.columns
-                and sensor not in cap.exposures
-                and not any(i.column == f"exposure_{sensor}" and i.line == cap.line for i in issues)
-            ):
                 problems.append(
                     Problem(
-                        "warning",
+                        "error",
                         f,
-                        f"line {cap.line}, column 'exposure_{sensor}'",
-                        "no exposure time: BRF cannot be computed for this sensor",
+                        where,
+                        f"image {img} not found",
+                        f"correct the path, relative to {cfg.root}, or leave the cell empty",
                     )
                 )
+                continue
+            cam = rig.cameras.get(sensor)
+            if cam is None or not check_images:
+                continue
+            try:
+                shape = image_shape(img)
+            except Exception as exc:
+                problems.append(Problem("error", f, where, f"{img} is not a readable TIFF ({exc})"))
+                continue
+            if cam.kind == "rgb" and len(shape) == 3 and shape[0] == 3:
+                shape = shape[1:] + shape[:1]
+            if tuple(shape[:2]) != (cam.height, cam.width):
+                problems.append(
+                    Problem(
+                        "error",
+                        f,
+                        where,
+                        f"{img.name} is {shape[1]} x {shape[0]} px; rig.toml "
+                        f"expects {cam.width} x {cam.height} for {sensor}",
+                        f"check the image, or width and height in [cameras.{sensor}]",
+                    )
+                )
+                continue
+            samples[sensor].append((cap.line, img))
+        for sensor, kind in kinds.items():
+            _check_exposure(row, sensor, kind, sensor in images, df.columns, cap.line, f, problems)
         if cap.ils_path is not None and not cap.ils_path.is_file():
             problems.append(
                 Problem(
@@ -439,6 +683,430 @@ def _validate_manifest(df, cfg, rig, cap_path, plot_ids, problems, check_images)
             )
     if not captures:
         problems.append(Problem("error", f, "", "no usable capture in the manifest"))
+    if check_images and rig_path is not None:
+        _check_image_content(rig, samples, str(rig_path), cap_path.name, f, problems)
+
+
+def _check_exposure(row, sensor, kind, has_image, columns, line, f, problems) -> None:
+    """Exposure of one sensor in one row: a positive number of seconds."""
+    col = f"exposure_{sensor}"
+    if col not in columns:
+        return
+    cell = row.get(col, "")
+    where = f"line {line}, column {col!r}"
+    if cell == "":
+        if has_image and kind != "thermal":
+            problems.append(
+                Problem(
+                    "warning",
+                    f,
+                    where,
+                    "no exposure time: BRF cannot be computed for this sensor",
+                    f"give the exposure of the {sensor} image in seconds",
+                )
+            )
+        return
+    try:
+        e = float(cell)
+    except ValueError:
+        problems.append(
+            Problem("error", f, where, f"{cell!r} is not a number (exposure in seconds)")
+        )
+        return
+    if not math.isfinite(e) or e <= 0:
+        problems.append(
+            Problem(
+                "error",
+                f,
+                where,
+                f"exposure {cell} s must be > 0",
+                "give the exposure time in seconds, or leave the cell empty",
+            )
+        )
+        return
+    if e <= MAX_EXPOSURE_S.get(kind, RUN_MAX_EXPOSURE_S):
+        return
+    msg = f"exposures are in seconds: {e:g} looks like milliseconds ({e / 1000:g} s)"
+    fix = f"write {e / 1000:g} in {col}, or convert the whole column if it is in ms"
+    if e > RUN_MAX_EXPOSURE_S:
+        problems.append(
+            Problem(
+                "error",
+                f,
+                where,
+                f"{msg}; the run ignores exposures over {RUN_MAX_EXPOSURE_S:g} s, so BRF cannot "
+                "be computed for this sensor",
+                fix,
+            )
+        )
+    else:
+        problems.append(Problem("warning", f, where, msg, fix))
+
+
+# --------------------------------------------------------------------------------------
+# Image content: a sample of each sensor's images against rig.toml
+# --------------------------------------------------------------------------------------
+#
+# A finding shared by every sampled image of a sensor is the camera's: it is reported on its
+# rig.toml key (an error there stops the run: every capture would be wrong).  A finding of
+# only some images is theirs: it is reported on their manifest cells ("line N, column ...",
+# the run flags those captures and goes on).
+
+
+def _spread(items: list, k: int) -> list:
+    """``k`` items spread evenly over the list (first and last included)."""
+    n = len(items)
+    if n <= k:
+        return list(items)
+    if k == 1:
+        return [items[0]]
+    return [items[i] for i in sorted({round(j * (n - 1) / (k - 1)) for j in range(k)})]
+
+
+@dataclass
+class _Sample:
+    """The images read of one sensor and where to report their problems."""
+
+    name: str
+    cam: CameraConfig
+    read: list[tuple[int, Path, ImageSummary]]
+    rig_file: str
+    cap_label: str
+    cap_file: str
+    problems: list[Problem]
+
+    def origin(self, line: int, img: Path) -> str:
+        return f"{img.name} ({self.cap_label} line {line})"
+
+    def share(self, k: int, n: int | None = None) -> str:
+        n = len(self.read) if n is None else n
+        if n == 1:
+            return "the sampled image"
+        return f"all {n} sampled images" if k == n else f"{k} of the {n} sampled images"
+
+    def report(
+        self,
+        severity: str,
+        key: str,
+        hits: list[tuple[int, Path, ImageSummary]],
+        n: int,
+        camera_msg,
+        image_msg,
+        camera_fix: str,
+        image_fix: str,
+    ) -> None:
+        """On the rig key when all ``n`` images concerned show it, else on each image's cell;
+        ``camera_msg(line, img, m)`` and ``image_msg(m)`` write the message."""
+        if not hits:
+            return
+        if len(hits) == n:
+            line, img, m = hits[0]
+            self.problems.append(
+                Problem(severity, self.rig_file, key, camera_msg(line, img, m), camera_fix)
+            )
+            return
+        for line, img, m in hits:
+            self.problems.append(
+                Problem(
+                    severity,
+                    self.cap_file,
+                    f"line {line}, column {self.name!r}",
+                    f"{img.name}: {image_msg(m)} (the other sampled {self.name} images are not)",
+                    image_fix,
+                )
+            )
+
+
+def _check_image_content(
+    rig: RigConfig,
+    samples: dict[str, list[tuple[int, Path]]],
+    rig_file: str,
+    cap_label: str,
+    cap_file: str,
+    problems: list[Problem],
+) -> None:
+    """Read a few images per sensor: bit depth, thermal °C, band centre in the metadata."""
+    sensors = [s for s in samples if samples[s]]
+    if not sensors:
+        return
+    per = max(1, min(IMAGES_PER_SENSOR, MAX_IMAGE_READS // len(sensors)))
+    for name in sensors:
+        read = []
+        for line, img in _spread(samples[name], per):
+            try:
+                read.append((line, img, image_summary(img)))
+            except Exception:  # unreadable: reported by the header check
+                continue
+        if not read:
+            continue
+        cam = rig.cameras[name]
+        s = _Sample(name, cam, read, rig_file, cap_label, cap_file, problems)
+        if cam.kind == "thermal":
+            _check_thermal(s)
+        else:
+            _check_bit_depth(s)
+        if cam.kind == "mono" and cam.band_nm is not None:
+            _check_band(s)
+
+
+def _bits_for(value: float) -> int:
+    for b in _BIT_DEPTHS:
+        if value <= 2**b - 1:
+            return b
+    return min(32, max(1, math.ceil(math.log2(value + 1))))
+
+
+def _check_bit_depth(s: _Sample) -> None:
+    """Digital numbers against ``bit_depth``: values above full scale, fewer bits in the
+    files than declared, float data of 0-1, data in the bottom bits only."""
+    bd = s.cam.bit_depth
+    if bd is None:
+        return
+    full = 2**bd - 1
+    key = f"cameras.{s.name}.bit_depth"
+    valued = [x for x in s.read if x[2].maximum is not None]
+    if not valued:
+        return
+    over = sorted((x for x in valued if x[2].maximum > full), key=lambda x: -x[2].maximum)
+    if over:
+        top = over[0][2].maximum
+        want = _bits_for(top)
+        s.report(
+            "error",
+            key,
+            over,
+            len(valued),
+            lambda line, img, m: (
+                f"bit_depth = {bd} (full scale {full}) but {s.origin(line, img)} has values up "
+                f"to {m.maximum:g} ({m.dtype}; {s.share(len(over), len(valued))} exceed {full}): "
+                f"the run would count every pixel above {full} as saturated"
+            ),
+            lambda m: (
+                f"values up to {m.maximum:g} ({m.dtype}) exceed the full scale {full} of "
+                f"bit_depth = {bd}: the run will call the image saturated"
+            ),
+            f"set bit_depth = {want} in [cameras.{s.name}]: the data need {want} bits",
+            "check this image (another camera or bit depth?)",
+        )
+        return
+    line, img, m = max(valued, key=lambda x: x[2].maximum)
+    top = m.maximum
+    integer = np.issubdtype(m.dtype, np.integer)
+    bits = m.dtype.itemsize * 8
+    if integer and bits < bd:
+        s.problems.append(
+            Problem(
+                "warning",
+                s.rig_file,
+                key,
+                f"the images are {m.dtype} ({bits}-bit, largest value {top:g} in "
+                f"{s.origin(line, img)}) but bit_depth = {bd}: either the camera writes "
+                f"{bits}-bit images, or its {bd}-bit samples were cut to their top {bits} "
+                f"bits; saturation (at {full}) can never be detected",
+                f"set bit_depth = {bits} in [cameras.{s.name}] if the camera writes {bits}-bit "
+                "images, else give the native images",
+            )
+        )
+        return
+    unit = [x for x in valued if np.issubdtype(x[2].dtype, np.floating) and x[2].maximum <= 1.0]
+    if unit:
+        s.report(
+            "error",
+            key,
+            unit,
+            len(valued),
+            lambda line, img, m: (
+                f"the images are {m.dtype} with values up to {m.maximum:g} "
+                f"({s.origin(line, img)}): reflectance or normalised values, not {bd}-bit "
+                "digital numbers; the run would judge them black"
+            ),
+            lambda m: (
+                f"{m.dtype} values up to {m.maximum:g}, not {bd}-bit digital numbers: the run "
+                "will judge it black"
+            ),
+            "give the camera's raw digital numbers: integer TIFFs at native bit depth",
+            "give the camera's raw digital numbers for this image",
+        )
+        return
+    if integer and bd > 8 and top < (full + 1) / 16:
+        want = _bits_for(top)
+        s.problems.append(
+            Problem(
+                "warning",
+                s.rig_file,
+                key,
+                f"the largest value of {s.share(len(valued), len(valued))} is {top:g}, "
+                f"{top / full:.1%} of the full scale {full} of bit_depth = {bd}: {want}-bit "
+                "data with a wrong bit_depth, or badly under-exposed? (the run judges an image "
+                "black below 1 % of full scale)",
+                f"set bit_depth = {want} in [cameras.{s.name}] if the camera writes {want}-bit "
+                "data, else lengthen the exposure",
+            )
+        )
+
+
+def _check_thermal(s: _Sample) -> None:
+    """Thermal images are float °C, without ``bit_depth``, in a plausible range."""
+    lo, hi = THERMAL_RANGE_C
+    floats = [x for x in s.read if np.issubdtype(x[2].dtype, np.floating)]
+    ints = [x for x in s.read if np.issubdtype(x[2].dtype, np.integer)]
+    bd = s.cam.bit_depth
+    if floats and bd is not None:
+        full = 2**bd - 1
+
+        def black(m: ImageSummary) -> str:
+            return (
+                " and judge it black" if m.maximum is not None and m.maximum <= 0.01 * full else ""
+            )
+
+        s.report(
+            "error",
+            f"cameras.{s.name}.bit_depth",
+            floats,
+            len(s.read),
+            lambda line, img, m: (
+                f"{s.origin(line, img)} is a {m.dtype} image (°C) but bit_depth = {bd} is set: "
+                f"the run would check the temperatures as digital numbers of full scale {full}"
+                + black(m)
+            ),
+            lambda m: (
+                f"a {m.dtype} image (°C) but bit_depth = {bd}: the run will check the "
+                f"temperatures as digital numbers of full scale {full}" + black(m)
+            ),
+            f"remove bit_depth from [cameras.{s.name}]: thermal images are float °C",
+            f"write all {s.name} images alike (float32 °C) and remove bit_depth",
+        )
+    counts = [
+        x for x in ints if x[2].minimum is not None and not lo <= x[2].minimum <= x[2].maximum <= hi
+    ]
+    whole = [x for x in ints if x not in counts]
+    conv = "" if bd is None else f" (bit_depth = {bd} does not convert them)"
+    for hits, severity, what, fix in (
+        (
+            counts,
+            "error",
+            f"raw counts, not temperatures{conv}",
+            "convert the images to float32 °C with the camera's radiometric calibration",
+        ),
+        (
+            whole,
+            "warning",
+            "whole degrees, too coarse for canopy temperature and CWSI",
+            "write float32 °C images",
+        ),
+    ):
+        for line, img, m in hits[:1]:
+            s.problems.append(
+                Problem(
+                    severity,
+                    s.cap_file,
+                    f"line {line}, column {s.name!r}",
+                    f"{img.name} is an integer ({m.dtype}) image with values {m.minimum:g} to "
+                    f"{m.maximum:g} ({s.share(len(hits))}): phenofuse reads thermal images as "
+                    f"float °C, these are {what}",
+                    fix,
+                )
+            )
+    out = [
+        (line, img, m)
+        for line, img, m in floats
+        if m.minimum is not None and (m.minimum < lo or m.maximum > hi)
+    ]
+    for line, img, m in out[:1]:
+        kelvin = 200.0 <= m.minimum and m.maximum <= 400.0
+        s.problems.append(
+            Problem(
+                "warning",
+                s.cap_file,
+                f"line {line}, column {s.name!r}",
+                f"{img.name} has values {m.minimum:.1f} to {m.maximum:.1f}, outside the "
+                f"plausible {lo:g} to {hi:g} °C ({s.share(len(out))}): "
+                + ("Kelvin?" if kelvin else "Kelvin or raw counts?"),
+                "thermal images must be float °C"
+                + ("; subtract 273.15 from Kelvin" if kelvin else ""),
+            )
+        )
+
+
+def _numbers(value) -> list[float]:
+    parts = value if isinstance(value, list) else re.split(r"[,\s]+", str(value or "").strip())
+    out = []
+    for v in parts:
+        try:
+            out.append(float(v))
+        except ValueError:
+            continue
+    return out
+
+
+def _number(value) -> float | None:
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    return float(value) if ok else None
+
+
+def _band_metadata(m: ImageSummary) -> tuple[float, float | None, str] | None:
+    """(centre nm, width nm or None, source) of a single-band image's metadata, if any.
+
+    Read from a MicaSense-style XMP packet (``Camera:CentralWavelength`` and
+    ``Camera:WavelengthFWHM``, as :mod:`phenofuse.io.micasense` reads them) or a JSON
+    ImageDescription with ``band_nm`` (and ``bandwidth_nm``).
+    """
+    if m.xmp and "CentralWavelength" in m.xmp:
+        from phenofuse.io.micasense import parse_xmp
+
+        try:
+            xmp = parse_xmp(m.xmp)
+        except Exception:  # not XML: no metadata to compare
+            xmp = {}
+        centre = _numbers(xmp.get("Camera:CentralWavelength"))
+        width = _numbers(xmp.get("Camera:WavelengthFWHM"))
+        if len(centre) == 1:
+            return centre[0], width[0] if len(width) == 1 else None, "XMP Camera:CentralWavelength"
+    if m.description and m.description.lstrip().startswith("{"):
+        try:
+            desc = json.loads(m.description)
+        except ValueError:
+            desc = None
+        if isinstance(desc, dict):
+            for key in ("band_nm", "center_wavelength_nm", "central_wavelength_nm"):
+                centre = _number(desc.get(key))
+                if centre is not None:
+                    width = _number(desc.get("bandwidth_nm", desc.get("fwhm_nm")))
+                    return centre, width, f"ImageDescription {key}"
+    return None
+
+
+def _check_band(s: _Sample) -> None:
+    """Band centre of the image metadata against ``band_nm`` (within half the bandwidth)."""
+    band, half = s.cam.band_nm, s.cam.bandwidth_nm / 2
+    found = [(line, img, m, b) for line, img, m in s.read if (b := _band_metadata(m)) is not None]
+    bad = [x for x in found if abs(x[3][0] - band) > half]
+    if not bad:
+        return
+    meta = {id(m): b for _, _, m, b in bad}
+    _, _, _, (centre, width, _) = bad[0]
+
+    def said(m: ImageSummary) -> str:
+        c, _, source = meta[id(m)]
+        return f"gives a band centre of {c:g} nm ({source})"
+
+    s.report(
+        "warning",
+        f"cameras.{s.name}.band_nm",
+        [(line, img, m) for line, img, m, _ in bad],
+        len(found),
+        lambda line, img, m: (
+            f"{s.origin(line, img)} {said(m)}, as {s.share(len(bad), len(found))} with band "
+            f"metadata do, but band_nm = {band:g} ± {half:g} nm: images of another band in "
+            f"column {s.name!r}, or a wrong band_nm?"
+        ),
+        lambda m: f"{said(m)}, not band_nm = {band:g} ± {half:g} nm: a file of another band?",
+        f"check that column {s.name!r} of {s.cap_label} holds the {band:g} nm images, else set "
+        f"band_nm = {centre:g}"
+        + (f" and bandwidth_nm = {width:g}" if width else "")
+        + f" in [cameras.{s.name}]",
+        f"check that this cell holds the {band:g} nm image of the capture",
+    )
 
 
 def _validate_weather(df, p: Path, problems: list[Problem]) -> None:
@@ -450,15 +1118,19 @@ def _validate_weather(df, p: Path, problems: list[Problem]) -> None:
         "sw_diffuse_w_m2": (0, 1000, "W/m²"),
         "precipitation_mm": (0, 500, "mm"),
     }
+    ranges = {c: r for c, r in ranges.items() if c in df.columns}
+    # Plain lists, not DataFrame.iterrows: a season of 10-minute records is checked in
+    # milliseconds (validation runs before every run).
+    columns = {c: df[c].tolist() for c in ("time", *ranges)}
     rh_max = 0.0
-    for i, row in df.iterrows():
+    for i in range(len(df)):
         line = i + 2
         try:
-            parse_time(row["time"])
+            parse_time(columns["time"][i])
         except ValueError as exc:
             problems.append(Problem("error", str(p), f"line {line}, column 'time'", str(exc)))
         for col, (lo, hi, unit) in ranges.items():
-            v = row[col]
+            v = columns[col][i]
             if v == "":
                 continue
             try:
@@ -476,13 +1148,15 @@ def _validate_weather(df, p: Path, problems: list[Problem]) -> None:
             if col == "relative_humidity_pct":
                 rh_max = max(rh_max, x)
             if not lo <= x <= hi:
+                kelvin = col == "air_temperature_c" and x > 200
                 problems.append(
                     Problem(
                         "error",
                         str(p),
                         f"line {line}, column {col!r}",
                         f"{x:g} is outside the plausible range {lo}–{hi} {unit}"
-                        + (" (Kelvin given?)" if col == "air_temperature_c" and x > 200 else ""),
+                        + (" (Kelvin given?)" if kelvin else ""),
+                        "give °C: subtract 273.15 from Kelvin" if kelvin else "",
                     )
                 )
     if len(df) > 3 and 0 < rh_max <= 1.0:
@@ -493,41 +1167,44 @@ def _validate_weather(df, p: Path, problems: list[Problem]) -> None:
                 "column 'relative_humidity_pct'",
                 "all values are <= 1: relative humidity is expected in percent "
                 "(0-100), not as a fraction",
+                "multiply the column by 100",
             )
         )
 
 
 def _validate_references(df, p: Path, plot_ids, problems: list[Problem]) -> None:
-    for i, row in df.iterrows():
+    rows = zip(df["plot_id"].tolist(), df["date"].tolist(), df["value"].tolist(), strict=True)
+    for i, (plot, day, value) in enumerate(rows):
         line = i + 2
-        if plot_ids is not None and row["plot_id"] not in plot_ids:
+        if plot_ids is not None and plot not in plot_ids:
             problems.append(
                 Problem(
                     "error",
                     str(p),
                     f"line {line}, column 'plot_id'",
-                    f"plot_id {row['plot_id']!r} is not in plots.csv",
+                    f"plot_id {plot!r} is not in plots.csv",
+                    "add the plot to plots.csv or correct plot_id",
                 )
             )
         try:
-            _parse_date(row["date"][:10])
+            _parse_date(day[:10])
         except ValueError:
             problems.append(
                 Problem(
                     "error",
                     str(p),
                     f"line {line}, column 'date'",
-                    f"{row['date']!r} is not a date (YYYY-MM-DD)",
+                    f"{day!r} is not a date (YYYY-MM-DD)",
                 )
             )
         try:
-            float(row["value"])
+            float(value)
         except ValueError:
             problems.append(
                 Problem(
                     "error",
                     str(p),
                     f"line {line}, column 'value'",
-                    f"{row['value']!r} is not a number",
+                    f"{value!r} is not a number",
                 )
             )

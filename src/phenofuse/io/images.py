@@ -6,6 +6,7 @@ import json
 import os
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,13 +22,16 @@ class InputError(Exception):
     reason
         Short machine-readable reason, ``<what>:<sensor>`` (e.g. ``unreadable:ms800``).
     message
-        One sentence for a person: names the file and the fix.
+        One sentence for a person: names the file and what happened.
+    fix
+        What to do about it, or ``""``.
     """
 
-    def __init__(self, reason: str, message: str):
+    def __init__(self, reason: str, message: str, fix: str = ""):
         super().__init__(message)
         self.reason = reason
         self.message = message
+        self.fix = fix
 
 
 def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
@@ -87,6 +91,48 @@ def image_shape(path: str | Path) -> tuple[int, ...]:
     """Shape of the first page of a TIFF without reading the pixels."""
     with tifffile.TiffFile(path) as tif:
         return tuple(tif.series[0].shape)
+
+
+@dataclass(frozen=True)
+class ImageSummary:
+    """What :func:`image_summary` reads of a TIFF (for ``phenofuse validate``).
+
+    Attributes
+    ----------
+    shape : tuple of int
+        Shape of the first series, as stored.
+    dtype : numpy.dtype
+        Sample type as stored.
+    minimum, maximum : float or None
+        Smallest and largest finite sample (None when no sample is finite).
+    xmp, description : str or None
+        The XMP packet and the ImageDescription text of the first page, if any.
+    """
+
+    shape: tuple[int, ...]
+    dtype: np.dtype
+    minimum: float | None
+    maximum: float | None
+    xmp: str | None = None
+    description: str | None = None
+
+
+def image_summary(path: str | Path) -> ImageSummary:
+    """Shape, dtype, finite value range and text metadata of a TIFF's first series
+    (reads its pixels once, keeps none)."""
+    with tifffile.TiffFile(path) as tif:
+        arr = tif.series[0].asarray()
+        tags = tif.pages[0].tags
+        text = {}
+        for name in ("XMP", "ImageDescription"):
+            value = tags[name].value if name in tags else None
+            if isinstance(value, bytes):
+                value = value.decode("utf-8", "replace")
+            text[name] = value if isinstance(value, str) else None
+    values = arr[np.isfinite(arr)] if np.issubdtype(arr.dtype, np.floating) else arr
+    lo = float(values.min()) if values.size else None
+    hi = float(values.max()) if values.size else None
+    return ImageSummary(tuple(arr.shape), arr.dtype, lo, hi, text["XMP"], text["ImageDescription"])
 
 
 def _atomic_target(path: Path) -> tuple[int, str]:
