@@ -110,6 +110,7 @@ def accuracy(resolution: float) -> list[dict]:
     import pandas as pd
 
     from phenofuse.config import PanelConfig, RigConfig
+    from phenofuse.meteo import vpd_kpa
     from phenofuse.radiometry import (
         observe_panel,
         panel_correction,
@@ -119,7 +120,6 @@ def accuracy(resolution: float) -> list[dict]:
     from phenofuse.segment.organs import OrganParams
     from phenofuse.simulate import simulate_capture
     from phenofuse.simulate.acquire import render_rig, scene_extent
-    from phenofuse.simulate.api import vpd_kpa
     from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
     from phenofuse.simulate.light import light_at
     from phenofuse.simulate.params import SimulationParams

@@ -21,6 +21,7 @@ from phenofuse.config import CameraConfig, CampaignConfig, RigConfig, SiteConfig
 from phenofuse.io.images import InputError, read_image
 from phenofuse.io.spectra import Spectrum, SpectrumError, read_ils_spectrum
 from phenofuse.io.tables import parse_float, parse_time, read_table
+from phenofuse.meteo import sun_position
 
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
@@ -157,15 +158,10 @@ class Capture:
         """Sun position at the site and time (pvlib's NREL SPA)."""
         if self.site is None:
             raise InputError("no_site", "the capture has no site: sun position unknown")
-        import pvlib
-
-        pos = pvlib.solarposition.get_solarposition(
-            pd.DatetimeIndex([self.time]),
-            self.site.latitude,
-            self.site.longitude,
-            altitude=self.site.elevation_m,
+        zenith, azimuth = sun_position(
+            self.time, self.site.latitude, self.site.longitude, self.site.elevation_m
         )
-        return SunPosition(float(pos["apparent_zenith"].iloc[0]), float(pos["azimuth"].iloc[0]))
+        return SunPosition(zenith, azimuth)
 
 
 @dataclass(frozen=True)

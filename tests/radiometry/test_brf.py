@@ -137,21 +137,52 @@ def test_saturated_pixels_are_nan():
     assert np.isfinite(out[0, 0]) and np.isnan(out[0, 1])
 
 
+def ms800_camera(**fields) -> CameraConfig:
+    """An 800-nm camera of rig.toml with a linear response curve."""
+    base = dict(kind="mono", width=1280, height=1024, bit_depth=10, fx=1818.0, band_nm=800)
+    return CameraConfig(**{**base, "response_coefficients": [52000.0], **fields})
+
+
 def test_band_spec_from_rig_camera():
-    cam = CameraConfig(
-        kind="mono",
-        width=1280,
-        height=1024,
-        bit_depth=10,
-        fx=1818.0,
-        band_nm=800,
-        response_coefficients=[52000.0],
-    )
+    cam = ms800_camera()
     b = BandSpec.from_camera("ms800", cam)
     assert b.max_dn == 1023 and b.curve.coefficients == (52000.0,)
     with pytest.raises(RadiometryUnavailable) as err:
         BandSpec.from_camera("ms800", cam.model_copy(update={"response_coefficients": None}))
     assert err.value.reason == "no_response_curve:ms800"
+
+
+def test_band_spec_uses_the_rig_filter_curve(tmp_path):
+    # ILS E(λ) = 0.002 λ W m-2 nm-1. Measured filter: a triangle 780 -> 800 -> 830 nm peaking
+    # at 80 % (normalised to a peak of 1). By hand: ∫ E T dλ = 0.002 · area · centroid with
+    # area = 50 / 2 = 25 nm and centroid (780 + 800 + 830) / 3 = 803.333 nm: 40.1667 W m-2,
+    # where the ideal 10-nm band 795-805 nm gives 0.002 · 800 · 10 = 16.0 W m-2.
+    (tmp_path / "filters").mkdir()
+    (tmp_path / "filters" / "ms800.csv").write_text(
+        "wavelength_nm,transmittance\n770,0\n780,0\n800,80\n830,0\n840,0\n"
+    )
+    cam = ms800_camera(bandwidth_nm=10, filter_curve="filters/ms800.csv")
+    wl = np.arange(350.0, 1001.0, 0.5)
+    spectrum = Spectrum(wl, 0.002 * wl)
+    measured = BandSpec.from_camera("ms800", cam, base_dir=tmp_path)
+    ideal = BandSpec.from_camera("ms800", cam.model_copy(update={"filter_curve": None}))
+    assert measured.filter_curve is not None and ideal.filter_curve is None
+    e_measured = ils_band_irradiance(spectrum, [measured]).e_band_w_m2["ms800"]
+    e_ideal = ils_band_irradiance(spectrum, [ideal]).e_band_w_m2["ms800"]
+    assert e_measured == pytest.approx(0.002 * 25.0 * (780 + 800 + 830) / 3, rel=1e-5)
+    assert e_ideal == pytest.approx(16.0, rel=1e-9)
+
+    missing = tmp_path / "elsewhere" / "filters" / "ms800.csv"
+    with pytest.raises(RadiometryUnavailable) as err:
+        BandSpec.from_camera("ms800", cam, base_dir=tmp_path / "elsewhere")
+    assert err.value.reason == "filter_curve_unreadable:ms800"
+    assert str(missing) in str(err.value)
+    (tmp_path / "filters" / "bad.csv").write_text("wavelength_nm,transmittance\n800,high\n")
+    with pytest.raises(RadiometryUnavailable) as err:
+        BandSpec.from_camera(
+            "ms800", cam.model_copy(update={"filter_curve": "filters/bad.csv"}), base_dir=tmp_path
+        )
+    assert err.value.reason == "filter_curve_unreadable:ms800" and "bad.csv" in str(err.value)
 
 
 # --------------------------------------------------------------------------------------

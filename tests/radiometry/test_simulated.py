@@ -26,6 +26,7 @@ import pytest
 
 from phenofuse.config import PanelConfig, RigConfig
 from phenofuse.io.spectra import Spectrum
+from phenofuse.meteo import vpd_kpa
 from phenofuse.radiometry import (
     BandSpec,
     ils_band_irradiance,
@@ -38,7 +39,6 @@ from phenofuse.radiometry import (
 from phenofuse.segment.organs import OrganParams, organ_masks
 from phenofuse.simulate import simulate_capture
 from phenofuse.simulate.acquire import render_rig, scene_extent
-from phenofuse.simulate.api import vpd_kpa
 from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
 from phenofuse.simulate.light import light_at
 from phenofuse.simulate.params import SimulationParams
@@ -47,6 +47,9 @@ from phenofuse.simulate.rig import thesis_rig, thesis_rig_dict
 from phenofuse.simulate.scene import DAMAGED, EAR, LEAF, SOIL, build_scene
 from phenofuse.simulate.spectra import WAVELENGTHS
 from phenofuse.simulate.targets import panel_toml_dict
+
+# every test here uses campaign, three simulated dates (14-25 s to render)
+pytestmark = pytest.mark.slow
 
 SCALE = 0.25
 MS = ("ms490", "ms550", "ms680", "ms720", "ms800", "ms900")

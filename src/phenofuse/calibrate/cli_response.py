@@ -1,8 +1,8 @@
 """``phenofuse calibrate response``: camera response curves from reflectance-panel images.
 
-Inputs (SPEC §1, thesis Ch. VII §4.2.2): ~50 images of the 4-target panel per
-multispectral camera at different exposure times, each with the ILS spectrum recorded with
-it. Images are listed by ``--images``:
+Inputs (docs/methods/calibration.md#response-curves, thesis Ch. VII §4.2.2): ~50 images of
+the 4-target panel per multispectral camera at different exposure times, each with the ILS
+spectrum recorded with it. Images are listed by ``--images``:
 
 * a CSV with columns ``image, camera, exposure`` (seconds) and optionally ``ils`` (the ILS
   file of that image) and ``capture_id``;
@@ -297,9 +297,7 @@ def response(
                 PanelShot(tifffile.imread(r.path), r.exposure_s, spectrum_of(r))
                 for r in by_camera[name]
             ]
-            filt = None
-            if cam.filter_curve:
-                filt = read_filter_curve(_resolve(cam.filter_curve, rig.parent))
+            filt = read_filter_curve(cam.filter_curve, rig.parent) if cam.filter_curve else None
             fits[name] = calibrate_camera(
                 shots,
                 panel_cfg,

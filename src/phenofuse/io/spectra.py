@@ -221,9 +221,26 @@ def read_ils_spectrum(path: str | Path) -> Spectrum:
     return read_spectrum_csv(path, ILS_COLUMNS)
 
 
-def read_filter_curve(path: str | Path) -> Spectrum:
-    """Read a measured filter curve: CSV ``wavelength_nm,transmittance`` (0-1 or %)."""
-    return read_spectrum_csv(path, FILTER_COLUMNS)
+def read_filter_curve(path: str | Path, base_dir: str | Path | None = None) -> Spectrum:
+    """Read a measured filter curve: CSV ``wavelength_nm,transmittance`` (0-1 or %).
+
+    Parameters
+    ----------
+    path
+        The CSV file; a relative path is taken relative to ``base_dir``.
+    base_dir
+        Folder of relative paths: for a camera's ``filter_curve``, the folder of ``rig.toml``
+        (None = the current directory).
+
+    Raises
+    ------
+    SpectrumError
+        Missing or unreadable file (names the file).
+    """
+    p = Path(path).expanduser()
+    if base_dir is not None and not p.is_absolute():
+        p = Path(base_dir) / p
+    return read_spectrum_csv(p, FILTER_COLUMNS)
 
 
 # --------------------------------------------------------------------------------------

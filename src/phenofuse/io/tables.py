@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
 
@@ -13,16 +14,30 @@ CAPTURE_COLUMNS = ("capture_id", "plot_id", "time", "kind")
 CAPTURE_OPTIONAL = ("ils",)
 PLOT_COLUMNS = ("plot_id", "trial", "block", "treatment")
 PLOT_OPTIONAL = ("sowing_date", "variety")
-WEATHER_COLUMNS = (
-    "time",
+#: Weather values the CWSI averages over the minutes before a capture (traits.thermal).
+WEATHER_CWSI_COLUMNS = (
     "air_temperature_c",
     "relative_humidity_pct",
     "wind_speed_m_s",
     "sw_direct_w_m2",
     "sw_diffuse_w_m2",
-    "precipitation_mm",
 )
+WEATHER_COLUMNS = ("time", *WEATHER_CWSI_COLUMNS, "precipitation_mm")
 REFERENCE_COLUMNS = ("plot_id", "date", "variable", "value", "unit")
+
+
+def manifest_columns(sensors: Sequence[str]) -> list[str]:
+    """The columns of a ``captures.csv`` in their usual order.
+
+    :data:`CAPTURE_COLUMNS`, one image column per sensor, one ``exposure_<sensor>`` column per
+    sensor, then :data:`CAPTURE_OPTIONAL`.
+    """
+    return [
+        *CAPTURE_COLUMNS,
+        *sensors,
+        *[f"exposure_{s}" for s in sensors],
+        *CAPTURE_OPTIONAL,
+    ]
 
 
 class TableError(Exception):

@@ -1,4 +1,5 @@
-"""Digital numbers to bi-directional reflectance factor (SPEC §5, thesis Eq. 11–15).
+"""Digital numbers to bi-directional reflectance factor (docs/methods/radiometry.md#brf,
+thesis Eq. 11–15).
 
 Per band: ``DN -> Hlens`` through the inverse response curve, then
 ``BRF = π · Hlens / (E_band · t)`` with ``E_band`` the band irradiance (W m-2, ILS band-integral
@@ -25,6 +26,7 @@ import datetime as dt
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from dataclasses import field as dc_field
+from pathlib import Path
 from typing import Literal
 from zoneinfo import ZoneInfo
 
@@ -39,7 +41,7 @@ from phenofuse.calibrate.response import (
     targets_in_order,
 )
 from phenofuse.config import CameraConfig, PanelConfig
-from phenofuse.io.spectra import Spectrum, band_integral
+from phenofuse.io.spectra import Spectrum, SpectrumError, band_integral, read_filter_curve
 from phenofuse.params.radiometry import RadiometryParams
 
 __all__ = [
@@ -104,9 +106,39 @@ class BandSpec:
 
     @classmethod
     def from_camera(
-        cls, name: str, camera: CameraConfig, filter_curve: Spectrum | None = None
+        cls,
+        name: str,
+        camera: CameraConfig,
+        filter_curve: Spectrum | None = None,
+        base_dir: Path | None = None,
     ) -> BandSpec:
-        """Build from a mono camera of ``rig.toml`` (needs response coefficients)."""
+        """Build from a mono camera of ``rig.toml`` (needs response coefficients).
+
+        The band integrals use the camera's measured ``filter_curve`` when ``rig.toml``
+        gives one (read with :func:`~phenofuse.io.spectra.read_filter_curve`, as
+        ``phenofuse calibrate response`` does), else the ideal rectangular filter
+        ``band_nm ± bandwidth_nm / 2``.
+
+        Parameters
+        ----------
+        name
+            Sensor name.
+        camera
+            Its ``rig.toml`` entry.
+        filter_curve
+            Transmittance to use instead of the camera's ``filter_curve`` file.
+        base_dir
+            Folder of ``rig.toml``: a relative ``filter_curve`` path is relative to it
+            (None = the current directory).
+
+        Raises
+        ------
+        ValueError
+            Not a mono camera.
+        RadiometryUnavailable
+            ``no_response_curve:<name>``; ``filter_curve_unreadable:<name>`` when the
+            filter curve file is missing or unreadable (the message names the file).
+        """
         if camera.band_nm is None:
             raise ValueError(f"{name}: not a mono camera (no band_nm)")
         if not camera.response_coefficients:
@@ -115,6 +147,13 @@ class BandSpec:
                 f"{name}: rig.toml gives no response_coefficients (run 'phenofuse calibrate "
                 "response')",
             )
+        if filter_curve is None and camera.filter_curve:
+            try:
+                filter_curve = read_filter_curve(camera.filter_curve, base_dir)
+            except SpectrumError as exc:
+                raise RadiometryUnavailable(
+                    f"filter_curve_unreadable:{name}", f"{name}: filter_curve: {exc}"
+                ) from exc
         return cls(
             name=name,
             band_nm=float(camera.band_nm),
@@ -209,7 +248,7 @@ def observe_panel(
     sampling: ResponseFitParams | None = None,
 ) -> PanelObservation:
     """Locate the panel in every band image of a panel capture and sample its reference
-    target (SPEC §5).
+    target (docs/methods/radiometry.md#panel-correction).
 
     Parameters
     ----------
@@ -392,7 +431,7 @@ def brf_band(
 
 @dataclass(frozen=True)
 class PanelCorrection:
-    """Per-date panel correction factors (SPEC §5).
+    """Per-date panel correction factors (docs/methods/radiometry.md#panel-correction).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""Sun position and sky conditions of a capture (SPEC §5, thesis Eq. 16).
+"""Sun position and sky conditions of a capture (docs/methods/radiometry.md, thesis Eq. 16).
 
 * Sun zenith / azimuth from the site and the capture time (``pvlib.solarposition``).
 * Cloudiness index ``CT = 1 − E / (E0 · cos z)`` with ``E`` the ILS irradiance over its whole
@@ -15,40 +15,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from phenofuse.io.spectra import Spectrum
+from phenofuse.meteo import sun_position
 from phenofuse.params.radiometry import RadiometryParams
 
 __all__ = ["SkyConditions", "cloudiness_index", "sky_conditions", "sun_position"]
-
-
-def sun_position(
-    time: dt.datetime, latitude: float, longitude: float, elevation_m: float = 0.0
-) -> tuple[float, float]:
-    """Apparent (refraction-corrected) sun zenith and azimuth angles.
-
-    Parameters
-    ----------
-    time
-        Timezone-aware capture time.
-    latitude, longitude
-        Site position (deg, north and east positive).
-    elevation_m
-        Site elevation (m).
-
-    Returns
-    -------
-    zenith_deg, azimuth_deg : float
-        Degrees; azimuth clockwise from north.
-    """
-    if time.tzinfo is None:
-        raise ValueError(f"capture time {time.isoformat()} has no UTC offset")
-    from pvlib.solarposition import get_solarposition
-
-    index = pd.DatetimeIndex([pd.Timestamp(time)])
-    pos = get_solarposition(index, latitude, longitude, altitude=elevation_m)
-    return float(pos["apparent_zenith"].iloc[0]), float(pos["azimuth"].iloc[0])
 
 
 def cloudiness_index(

@@ -21,6 +21,7 @@ from phenofuse.geometry import PinholeCamera
 from phenofuse.params.registration import DepthParams, EccParams
 from phenofuse.register.methods import MethodOutput, ecc_warp
 from phenofuse.register.transform import RegistrationError, Transform, grey, warp_image
+from phenofuse.stereo.disparity import fill_gaps
 
 _RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -148,33 +149,17 @@ def fill_depth_holes(
     ``window_px`` neighbours have a depth, with the **farthest** of them (holes in a depth map
     projected from another viewpoint are mostly disocclusions of the background); repeated
     ``iterations`` times, so only holes up to about ``iterations * window_px / 2`` px wide are
-    closed and large gaps stay NaN.
+    closed and large gaps stay NaN. This is the stereo stage's gap filling (Yun's method,
+    :func:`phenofuse.stereo.disparity.fill_gaps`) with the largest depth for the smallest
+    disparity, and ``min_valid`` counted over the neighbours rather than the whole window.
 
     Returns
     -------
     numpy.ndarray
         float32 depth map, NaN where still unknown.
     """
-    z = np.array(depth, dtype=np.float32, copy=True)
-    kernel = np.ones((window_px, window_px), np.uint8)
     need = min_valid * (window_px * window_px - 1)
-    for _ in range(iterations):
-        hole = ~np.isfinite(z)
-        if not np.any(hole):
-            break
-        valid = (~hole).astype(np.float32)
-        count = (
-            cv2.boxFilter(
-                valid, -1, (window_px, window_px), normalize=False, borderType=cv2.BORDER_CONSTANT
-            )
-            - valid
-        )
-        far = cv2.dilate(np.where(hole, -np.inf, z).astype(np.float32), kernel)
-        fill = hole & (count >= need) & np.isfinite(far)
-        if not np.any(fill):
-            break
-        z[fill] = far[fill]
-    return z
+    return fill_gaps(depth, window_px, need, iterations, "max")
 
 
 def depth_from_points(
@@ -219,6 +204,33 @@ def depth_from_points(
         p.hole_fill_min_valid,
         p.hole_fill_iterations,
     )
+
+
+def reproject_depth(
+    depth: np.ndarray, source: PinholeCamera, target: PinholeCamera, params: DepthParams
+) -> np.ndarray:
+    """A depth map of one camera carried into another camera's grid (z-buffered).
+
+    Parameters
+    ----------
+    depth
+        H x W depth along ``source``'s optical axis (m); NaN where unknown.
+    source, target
+        The cameras (rig frame).
+    params
+        Hole filling and z-buffer options of :func:`depth_from_points`.
+
+    Returns
+    -------
+    np.ndarray
+        Depth along ``target``'s axis in its grid (m).
+    """
+    ok = np.isfinite(depth)
+    rays = source.rays(source.pixel_grid()[ok.ravel()])  # unit rays in the rig frame
+    axis = source.R[:, 2]  # the source camera's optical axis in the rig frame
+    z = depth[ok].astype(float)
+    points = source.C + rays * (z / (rays @ axis))[:, None]
+    return depth_from_points(points, target, params)
 
 
 def register_depth(

@@ -3,7 +3,7 @@
 Public API
 ----------
 simulate_campaign(out_dir, preset="small", seed=0, **overrides) -> Path
-    Write a campaign folder (data contract of DESIGN.md) plus ``truth/``; returns the path
+    Write a campaign folder (data contract of docs/data-format.md) plus ``truth/``; returns the path
     of ``campaign.toml``.
 simulate_capture(stage_bbch=65, cloudiness=0, resolution_scale=0.25, seed=0, ...)
     Render ONE capture in memory (images, exposures, per-camera truth, correspondences).

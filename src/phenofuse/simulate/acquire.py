@@ -1,6 +1,6 @@
 """One capture: every camera of the rig rendered at its trigger time, plus the sensor model.
 
-Sensor model (the radiometric convention the BRF stage inverts, SPEC §5)::
+Sensor model (the radiometric convention the BRF stage inverts, docs/methods/radiometry.md#brf)::
 
     E_band = ∫ E(λ) dλ over [band − width/2, band + width/2]   (true ILS spectrum)
     Hlens  = g_vig · ρ_eff · E_band · t / π                     (J m-2)
@@ -52,7 +52,8 @@ def camera_weights(cam: CameraConfig) -> np.ndarray:
 def band_irradiance(cam: CameraConfig, spectrum: np.ndarray) -> np.ndarray:
     """Band irradiance E_band (W m-2) per channel of a camera from a spectrum (W m-2 nm-1).
 
-    Mono cameras: the exact integral over the ideal rectangular band (SPEC §1 convention);
+    Mono cameras: the exact integral over the ideal rectangular band
+    (docs/methods/radiometry.md#band-irradiance);
     RGB: ``∫ E S_c dλ`` with the Gaussian sensitivities.
     """
     if cam.kind == "mono":

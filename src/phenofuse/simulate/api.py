@@ -24,12 +24,6 @@ from phenofuse.simulate.rig import thesis_rig
 from phenofuse.simulate.scene import build_scene
 
 
-def vpd_kpa(t_air_c: float, rh_pct: float) -> float:
-    """Vapour-pressure deficit (kPa), Tetens saturation vapour pressure."""
-    es = 0.6108 * np.exp(17.27 * t_air_c / (t_air_c + 237.3))
-    return float(es * (1 - rh_pct / 100.0))
-
-
 def simulate_capture(
     stage_bbch: float = 65.0,
     cloudiness: float = 0.0,
@@ -135,11 +129,11 @@ def simulate_capture(
         scene = build_scene(
             crop, extent, p.scene, seed, soil_moisture=soil_moisture, wind_speed_m_s=wind_speed_m_s
         )
-    thermal = ThermalInputs(
-        air_temperature_c=air_temperature_c,
-        vpd_kpa=vpd_kpa(air_temperature_c, relative_humidity_pct),
+    thermal = ThermalInputs.from_weather(
+        air_temperature_c,
+        relative_humidity_pct,
+        cloudiness,
         water_stress=water_stress,
-        sky_temperature_c=air_temperature_c - 20.0 * (1 - cloudiness) - 2.0,
         soil_moisture=soil_moisture,
     )
     rng = np.random.default_rng([seed, 991])
@@ -157,4 +151,4 @@ def simulate_capture(
     )
 
 
-__all__ = ["simulate_capture", "vpd_kpa"]
+__all__ = ["simulate_capture"]

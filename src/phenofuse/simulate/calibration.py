@@ -28,6 +28,7 @@ import pandas as pd
 
 from phenofuse.config import RigConfig
 from phenofuse.geometry import PinholeCamera, rotation_matrix
+from phenofuse.io.tables import manifest_columns
 from phenofuse.simulate import targets as tg
 from phenofuse.simulate.acquire import band_irradiance, digitise, render_rig, scene_extent
 from phenofuse.simulate.light import Light, light_at
@@ -226,7 +227,13 @@ def _area_sampled(
 
 def write_calibration_set(out: Path, p: SimulationParams) -> Path:
     """Write the calibration preset into ``out``; return the campaign.toml path."""
-    from phenofuse.simulate.campaign import _rig, _write_ils, _write_image, write_common
+    from phenofuse.simulate.campaign import (
+        SIM_PLOT_COLUMNS,
+        _rig,
+        _write_ils,
+        _write_image,
+        write_common,
+    )
 
     c = p.campaign
     cal = p.calibration
@@ -385,33 +392,10 @@ def write_calibration_set(out: Path, p: SimulationParams) -> Path:
         _write_ils(out / ils_rel, glob * factor)
         row["ils"] = ils_rel
         rows.append(row)
-    sensors = list(rig.cameras)
-    cols = [
-        "capture_id",
-        "plot_id",
-        "time",
-        "kind",
-        *sensors,
-        *[f"exposure_{s}" for s in sensors],
-        "ils",
-    ]
-    pd.DataFrame(rows)[cols].to_csv(out / "captures.csv", index=False)
-    pd.DataFrame(
-        [
-            {
-                "plot_id": "",
-                "trial": "",
-                "block": "",
-                "treatment": "",
-                "n_tillering": "",
-                "n_stem": "",
-                "n_flag": "",
-                "fungicide": "",
-                "sowing_date": c.sowing_date,
-                "variety": c.variety,
-            }
-        ]
-    ).iloc[:0].to_csv(out / "plots.csv", index=False)
+    pd.DataFrame(rows)[manifest_columns(list(rig.cameras))].to_csv(
+        out / "captures.csv", index=False
+    )
+    pd.DataFrame(columns=list(SIM_PLOT_COLUMNS)).to_csv(out / "plots.csv", index=False)
     pd.DataFrame(index).to_csv(out / "calibration" / "index.csv", index=False)
     (out / "truth").mkdir(exist_ok=True)
     truth["response"] = {"ils_miscalibration": factor, "exposure_scales": scales.tolist()}

@@ -1,4 +1,4 @@
-"""Write a complete synthetic campaign folder (data contract of DESIGN.md) plus ``truth/``."""
+"""Write a synthetic campaign folder (data contract of docs/data-format.md) plus ``truth/``."""
 
 from __future__ import annotations
 
@@ -14,9 +14,10 @@ import tifffile
 import tomli_w
 
 from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
+from phenofuse.io.tables import PLOT_COLUMNS, PLOT_OPTIONAL, WEATHER_COLUMNS, manifest_columns
+from phenofuse.meteo import sun_positions
 from phenofuse.simulate import targets as tg
 from phenofuse.simulate.acquire import CaptureResult, render_rig, scene_extent
-from phenofuse.simulate.api import vpd_kpa
 from phenofuse.simulate.crop import (
     crop_state,
     daily_mean_temperature,
@@ -39,6 +40,10 @@ TABLE5 = [
     for f in ("", "39", "32-55", "32-39-65")
     for n in ((40, 40, 40), (60, 60, 60), (80, 60, 60), (100, 80, 80))
 ]
+
+#: Columns of the simulated ``plots.csv``: the required ones, the simulated treatment factors
+#: (N doses at tillering, stem elongation, flag leaf; fungicide stages), the optional ones.
+SIM_PLOT_COLUMNS = (*PLOT_COLUMNS, "n_tillering", "n_stem", "n_flag", "fungicide", *PLOT_OPTIONAL)
 
 
 def preset_params(preset: str, seed: int = 0) -> SimulationParams:
@@ -133,7 +138,7 @@ def _weather(
     cloud = np.array([cloud_day[d] for d in days])
     k_dir = (1 - cloud) ** 1.5
     ghi = cs["ghi"].values * (1 - 0.75 * cloud**3.4)
-    zen = loc.get_solarposition(times)["apparent_zenith"].values
+    zen, _ = sun_positions(times, c.latitude, c.longitude, c.elevation_m)
     mu = np.clip(np.cos(np.radians(zen)), 0, None)
     direct = cs["dni"].values * k_dir * mu
     diffuse = np.clip(ghi - direct, 0, None)
@@ -250,8 +255,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
     sowing = date.fromisoformat(c.sowing_date)
     days = [date_of_stage(sowing, b, p.seed) for b in c.stages_bbch]
     weather = _weather(p, sowing, max(days), days)
-    wcols = [k for k in weather.columns if not k.startswith("_")]
-    weather[wcols].to_csv(out / "weather.csv", index=False)
+    weather[list(WEATHER_COLUMNS)].to_csv(out / "weather.csv", index=False)
 
     plots = []
     k = 0
@@ -272,7 +276,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                     "variety": c.variety,
                 }
             )
-    pd.DataFrame(plots).to_csv(out / "plots.csv", index=False)
+    pd.DataFrame(plots)[list(SIM_PLOT_COLUMNS)].to_csv(out / "plots.csv", index=False)
 
     extent = scene_extent(thesis_rig_dict_full(), p.scene.camera_height_m, p.scene.margin_m)
     capture_rows, truth_rows, ref_rows, crop_rows = [], [], [], []
@@ -322,13 +326,11 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 p.light.ozone_atm_cm,
             )
             wrow = _nearest_weather(wday, when)
-            thermal = ThermalInputs(
-                air_temperature_c=float(wrow["air_temperature_c"]),
-                vpd_kpa=vpd_kpa(
-                    float(wrow["air_temperature_c"]), float(wrow["relative_humidity_pct"])
-                ),
+            thermal = ThermalInputs.from_weather(
+                float(wrow["air_temperature_c"]),
+                float(wrow["relative_humidity_pct"]),
+                cloud,
                 water_stress=0.1,
-                sky_temperature_c=float(wrow["air_temperature_c"]) - 20.0 * (1 - cloud) - 2.0,
                 soil_moisture=moisture,
             )
             if kind == "canopy":
@@ -442,16 +444,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
         truth_rows.append(pending.result())
     writer.shutdown(wait=True)
     cap_df = pd.DataFrame(capture_rows)
-    cols = [
-        "capture_id",
-        "plot_id",
-        "time",
-        "kind",
-        *sensors,
-        *[f"exposure_{s}" for s in sensors],
-        "ils",
-    ]
-    cap_df[cols].to_csv(out / "captures.csv", index=False)
+    cap_df[manifest_columns(sensors)].to_csv(out / "captures.csv", index=False)
     pd.DataFrame(ref_rows).to_csv(out / "references.csv", index=False)
     (out / "truth").mkdir(exist_ok=True)
     pd.DataFrame(truth_rows).to_csv(out / "truth" / "captures.csv", index=False)

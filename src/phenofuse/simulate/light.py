@@ -1,4 +1,5 @@
-"""Sun and sky light: sun position (pvlib), clear-sky spectra (SPECTRL2) and clouds.
+"""Sun and sky light: sun position (:mod:`phenofuse.meteo`), clear-sky spectra (SPECTRL2),
+clouds.
 
 Cloud model (documented, consistent between the scene light and the ILS):
 
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from phenofuse.meteo import sun_position
 from phenofuse.simulate.spectra import WAVELENGTHS
 
 
@@ -52,23 +54,6 @@ class Light:
         """Unit vector towards the sun (east, north, up)."""
         z, a = np.radians(self.sun_zenith_deg), np.radians(self.sun_azimuth_deg)
         return np.array([np.sin(z) * np.sin(a), np.sin(z) * np.cos(a), np.cos(z)])
-
-
-def sun_position(
-    time: pd.Timestamp, latitude: float, longitude: float, elevation_m: float = 0.0
-) -> tuple[float, float]:
-    """Apparent sun zenith and azimuth (degrees) at a time-zone-aware instant (pvlib SPA)."""
-    sp = pvlib_solar(pd.DatetimeIndex([time]), latitude, longitude, elevation_m)
-    return float(sp["apparent_zenith"].iloc[0]), float(sp["azimuth"].iloc[0])
-
-
-def pvlib_solar(
-    times: pd.DatetimeIndex, latitude: float, longitude: float, elevation_m: float
-) -> pd.DataFrame:
-    """``pvlib.solarposition.get_solarposition`` for a DatetimeIndex."""
-    import pvlib
-
-    return pvlib.solarposition.get_solarposition(times, latitude, longitude, altitude=elevation_m)
 
 
 def clear_sky_spectra(

@@ -1,8 +1,8 @@
 """Parameters of the digital twin (scene, crop model, light, sensors, campaign).
 
 Every number is a typed field with a unit and a one-line description; the presets of
-:mod:`phenofuse.simulate.presets` only change some of them.  Defaults follow SPEC.md §0
-(thesis rig and trials) where the thesis gives a value.
+:mod:`phenofuse.simulate.presets` only change some of them.  Defaults follow the thesis rig
+and trials (docs/methods/README.md#the-thesis-rig) where the thesis gives a value.
 """
 
 from __future__ import annotations

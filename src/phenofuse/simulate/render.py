@@ -34,6 +34,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from phenofuse.geometry import PinholeCamera
+from phenofuse.meteo import vpd_kpa
 from phenofuse.simulate import scene as sc
 from phenofuse.simulate.light import Light
 
@@ -332,6 +333,26 @@ class ThermalInputs:
     water_stress: float
     sky_temperature_c: float
     soil_moisture: float
+
+    @classmethod
+    def from_weather(
+        cls,
+        air_temperature_c: float,
+        relative_humidity_pct: float,
+        cloudiness: float,
+        water_stress: float,
+        soil_moisture: float,
+    ) -> ThermalInputs:
+        """From the weather: VPD from the humidity (:func:`phenofuse.meteo.vpd_kpa`) and a sky
+        temperature ``T_a − 20 (1 − c) − 2`` °C (22 °C below the air under a clear sky, 2 °C
+        when overcast)."""
+        return cls(
+            air_temperature_c=air_temperature_c,
+            vpd_kpa=vpd_kpa(air_temperature_c, relative_humidity_pct),
+            water_stress=water_stress,
+            sky_temperature_c=air_temperature_c - 20.0 * (1 - cloudiness) - 2.0,
+            soil_moisture=soil_moisture,
+        )
 
 
 def _leaf_material(scene: sc.Scene, face: np.ndarray, uv: np.ndarray, base_mat: np.ndarray):

@@ -1,4 +1,5 @@
-"""The thesis rig (SPEC §0) as a ``rig.toml`` table, optionally at reduced resolution.
+"""The thesis rig (docs/methods/README.md#the-thesis-rig) as a ``rig.toml`` table, optionally
+at reduced resolution.
 
 Layout (mm, master frame, x right, y down the image): the six multispectral cameras form a
 3 x 2 grid 35 mm apart with the master ms800 at the origin; the RGB pair sits 70 mm below

@@ -7,9 +7,10 @@
 * Soil: an empirical loam spectrum rising from 0.07 at 400 nm to 0.24 at 1000 nm, darkened
   by moisture: ``rho_wet = rho_dry * (1 - 0.45 * moisture)``.
 * Panel targets: four near-flat greys (black, dark grey, light grey, white).
-* Cameras: ideal rectangular filters for the mono bands (SPEC §1), Gaussian sensitivities
-  for the RGB channels (B 460 nm, G 535 nm, R 605 nm; sigma 28, 33, 30 nm; an IR-cut
-  filter removes everything above 680 nm).
+* Cameras: ideal rectangular filters for the mono bands
+  (docs/methods/radiometry.md#band-irradiance), Gaussian sensitivities for the RGB channels
+  (B 460 nm, G 535 nm, R 605 nm; sigma 28, 33, 30 nm; an IR-cut filter removes everything
+  above 680 nm).
 
 All spectra live on :data:`WAVELENGTHS` (350-1000 nm, 1 nm).  PROSPECT starts at 400 nm;
 its 400-nm value is held constant below.

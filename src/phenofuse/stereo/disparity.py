@@ -288,6 +288,75 @@ def piles_up_at_limit(disparity: np.ndarray, max_disparity: float, fraction: flo
     return bool(np.mean(d >= max_disparity - 2.0) > fraction)
 
 
+def fill_gaps(
+    values: np.ndarray,
+    window: int,
+    min_count: float,
+    iterations: int,
+    statistic: Literal["mean", "min", "max"] = "mean",
+    region: np.ndarray | None = None,
+) -> np.ndarray:
+    """Neighbourhood gap filling (Yun's method), the one implementation behind
+    :func:`yun_fill` (disparity) and :func:`phenofuse.register.depth.fill_depth_holes` (depth).
+
+    A gap pixel (NaN or infinite) is given a value from the valid pixels of its ``window x
+    window`` neighbourhood when at least ``min_count`` of them are valid; the pass is repeated
+    ``iterations`` times so that filled pixels can support their neighbours, which bounds the
+    size of the gaps closed.
+
+    Parameters
+    ----------
+    values
+        ``H x W`` map, NaN = gap.
+    window
+        Side of the neighbourhood (px).
+    min_count
+        Number of valid neighbours required.
+    iterations
+        Most passes.
+    statistic
+        Value given: ``"mean"`` of the valid neighbours, their ``"min"`` or their ``"max"``
+        (the farthest surface is the smallest disparity, the largest depth).
+    region
+        Optional boolean mask of pixels that may be filled.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 filled copy.
+    """
+    d = np.array(values, dtype=np.float32, copy=True)
+    kernel = np.ones((window, window), np.uint8)
+    for _ in range(iterations):
+        valid = np.isfinite(d)
+        if valid.all():
+            break
+        cnt = cv2.boxFilter(
+            valid.astype(np.float32), -1, (window, window), normalize=False,
+            borderType=cv2.BORDER_CONSTANT,
+        )  # fmt: skip
+        fill = ~valid & (cnt >= min_count)
+        if region is not None:
+            fill &= region
+        if statistic == "min":
+            far = np.where(valid, d, np.float32(np.inf)).astype(np.float32)
+            value = cv2.erode(far, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+            fill &= np.isfinite(value)
+        elif statistic == "max":
+            value = cv2.dilate(np.where(valid, d, -np.inf).astype(np.float32), kernel)
+            fill &= np.isfinite(value)
+        else:
+            tot = cv2.boxFilter(
+                np.where(valid, d, 0.0).astype(np.float32), -1, (window, window),
+                normalize=False, borderType=cv2.BORDER_CONSTANT,
+            )  # fmt: skip
+            value = tot / np.maximum(cnt, 1.0)
+        if not fill.any():
+            break
+        d[fill] = value[fill]
+    return d
+
+
 def yun_fill(
     disparity: np.ndarray,
     window: int = 7,
@@ -300,7 +369,8 @@ def yun_fill(
 
     A gap pixel is given a value from the valid pixels of its ``window x window``
     neighbourhood when at least ``min_valid`` of that neighbourhood is valid; the pass is
-    repeated ``iterations`` times so that filled pixels can support their neighbours.
+    repeated ``iterations`` times so that filled pixels can support their neighbours
+    (:func:`fill_gaps`).
 
     Parameters
     ----------
@@ -326,34 +396,11 @@ def yun_fill(
     numpy.ndarray
         float32 filled copy.
     """
-    d = np.array(disparity, dtype=np.float32, copy=True)
     window = window if window % 2 == 1 else window + 1
-    need = min_valid * window * window
-    for _ in range(iterations):
-        valid = np.isfinite(d)
-        if valid.all():
-            break
-        cnt = cv2.boxFilter(
-            valid.astype(np.float32), -1, (window, window), normalize=False,
-            borderType=cv2.BORDER_CONSTANT,
-        )  # fmt: skip
-        fill = ~valid & (cnt >= need - 1e-3)
-        if region is not None:
-            fill &= region
-        if not fill.any():
-            break
-        if statistic == "background":
-            far = np.where(valid, d, np.float32(np.inf)).astype(np.float32)
-            kernel = np.ones((window, window), np.uint8)
-            value = cv2.erode(far, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
-        else:
-            tot = cv2.boxFilter(
-                np.where(valid, d, 0.0).astype(np.float32), -1, (window, window),
-                normalize=False, borderType=cv2.BORDER_CONSTANT,
-            )  # fmt: skip
-            value = tot / np.maximum(cnt, 1.0)
-        d[fill] = value[fill]
-    return d
+    need = min_valid * window * window - 1e-3
+    return fill_gaps(
+        disparity, window, need, iterations, "min" if statistic == "background" else "mean", region
+    )
 
 
 def refine_subpixel(

@@ -1,4 +1,4 @@
-"""Canopy temperature and crop water stress index (CWSI) (SPEC §6, thesis Ch. VIII §3.1).
+"""Canopy temperature and crop water stress index, CWSI (docs/methods/traits.md#cwsi).
 
 The thesis takes the temperature of the sunny leaves in the registered thermal image and
 builds the CWSI of Jackson et al. (1981), ``CWSI = (T − T_wet)/(T_dry − T_wet)``, with the
@@ -34,6 +34,8 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from phenofuse.io.tables import WEATHER_CWSI_COLUMNS
+from phenofuse.meteo import saturation_slope_kpa_k, saturation_vapour_pressure_kpa, vpd_kpa
 from phenofuse.params.thermal import ThermalParams
 
 #: Stefan-Boltzmann constant (W m-2 K-4)
@@ -42,14 +44,6 @@ STEFAN_BOLTZMANN_W_M2_K4 = 5.670374419e-8
 R_DRY_AIR_J_KG_K = 287.058
 #: ratio of the molar masses of water vapour and dry air
 EPSILON_WATER_AIR = 0.622
-
-WEATHER_COLUMNS = (
-    "air_temperature_c",
-    "relative_humidity_pct",
-    "wind_speed_m_s",
-    "sw_direct_w_m2",
-    "sw_diffuse_w_m2",
-)
 
 
 class ThermalInputError(ValueError):
@@ -139,7 +133,7 @@ def weather_window(
     ThermalInputError
         ``missing_column``, ``timezone_mismatch`` or ``no_weather_in_window``.
     """
-    missing = [c for c in ("time", *WEATHER_COLUMNS) if c not in weather.columns]
+    missing = [c for c in ("time", *WEATHER_CWSI_COLUMNS) if c not in weather.columns]
     if missing:
         raise ThermalInputError("missing_column", f"weather table lacks {missing}")
     t = pd.Timestamp(time)
@@ -152,7 +146,7 @@ def weather_window(
         )
     start = t - pd.Timedelta(minutes=minutes)
     sel = ((times > start) & (times <= t)).to_numpy()
-    rows = weather.loc[sel, list(WEATHER_COLUMNS)].astype(float)
+    rows = weather.loc[sel, list(WEATHER_CWSI_COLUMNS)].astype(float)
     means = rows.mean(skipna=True)
     if not sel.any() or means.isna().any():
         raise ThermalInputError(
@@ -161,41 +155,11 @@ def weather_window(
             + (f": no value for {list(means.index[means.isna()])}" if sel.any() else ""),
         )
     return WeatherMean(
-        **{c: float(means[c]) for c in WEATHER_COLUMNS},
+        **{c: float(means[c]) for c in WEATHER_CWSI_COLUMNS},
         n_records=int(sel.sum()),
         start=start,
         end=t,
     )
-
-
-def saturation_vapour_pressure_kpa(t_c):
-    """Saturation vapour pressure over water (kPa), Tetens / FAO-56 Eq. 11.
-
-    ``e_s = 0.6108 exp(17.27 T / (T + 237.3))`` with T in °C; scalar or array.
-    """
-    t = np.asarray(t_c, dtype=float)
-    return 0.6108 * np.exp(17.27 * t / (t + 237.3))
-
-
-def saturation_slope_kpa_k(t_c):
-    """Slope s of the saturation vapour pressure curve (kPa K-1), FAO-56 Eq. 13."""
-    t = np.asarray(t_c, dtype=float)
-    return 4098.0 * saturation_vapour_pressure_kpa(t) / (t + 237.3) ** 2
-
-
-def vpd_kpa(t_c, rh_pct):
-    """Vapour-pressure deficit of the air (kPa): ``e_s(T) (1 − RH/100)``.
-
-    Parameters
-    ----------
-    t_c
-        Air temperature (°C).
-    rh_pct
-        Relative humidity (%), 0..100.
-    """
-    rh = np.asarray(rh_pct, dtype=float)
-    out = saturation_vapour_pressure_kpa(t_c) * (1.0 - rh / 100.0)
-    return float(out) if np.ndim(out) == 0 else out
 
 
 def absorbed_shortwave_w_m2(
@@ -342,7 +306,8 @@ def masked_temperature_c(
 def sunny_leaf_temperature_c(
     thermal_c: np.ndarray, sunny_leaf_mask: np.ndarray, params: ThermalParams | None = None
 ) -> float:
-    """Temperature of the sunny leaves (°C) in the registered thermal image (SPEC §6)."""
+    """Temperature of the sunny leaves (°C) in the registered thermal image
+    (docs/methods/traits.md#canopy-temperature)."""
     p = params or ThermalParams()
     return masked_temperature_c(thermal_c, sunny_leaf_mask, p.leaf_statistic)
 
