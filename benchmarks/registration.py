@@ -1,7 +1,8 @@
 """Registration benchmark on SIMULATED captures at 1.6 m: the thesis Table 14 analogue.
 
 Per method and camera: plausible %, mean control-point error (mm), plant-mask error (%, 900
-vs 800 nm) and seconds per capture, thesis figures beside (SPEC §4).
+vs 800 nm) and seconds per capture, thesis figures beside (thesis Table 14,
+docs/methods/registration.md).
 
 Run: ``.venv/bin/python benchmarks/registration.py [--quick] [--scale 0.5] [--threads 2]
 [--json benchmarks/results/registration.json]``
@@ -27,7 +28,7 @@ overcast) at scale 0.25.
 
 The ``depth`` method is run twice: ``depth_truth`` with the simulator's truth master depth,
 ``depth`` with the stereo depth of the RGB pair (:func:`phenofuse.stereo.stereo_capture`)
-mapped into the master frame as the pipeline does (:func:`depth_from_points`). Strategies
+mapped into the master frame as the pipeline does (:func:`reproject_depth`). Strategies
 (``register_capture``) are timed with the stereo depth.
 """
 
@@ -47,9 +48,9 @@ from phenofuse.params.stereo import StereoParams
 from phenofuse.register import (
     RegistrationParams,
     canopy_distance,
-    depth_from_points,
     register_capture,
     register_slave,
+    reproject_depth,
 )
 from phenofuse.register.bspline import set_threads
 from phenofuse.register.qa import (
@@ -84,7 +85,7 @@ THESIS = {
 
 
 def stereo_master_depth(cap, cams, params: RegistrationParams) -> tuple[np.ndarray, float]:
-    """Master-frame depth from the RGB stereo pair (as ``pipeline.steps`` does) and the
+    """Master-frame depth from the RGB stereo pair (as the register step does) and the
     stereo step's plausible-height share (%)."""
     left, right = cams["rgb_left"], cams["rgb_right"]
     res = stereo_capture(
@@ -95,12 +96,8 @@ def stereo_master_depth(cap, cams, params: RegistrationParams) -> tuple[np.ndarr
         StereoParams(ground_fallback_distance_m=cap.scene.camera_height),  # as campaign.toml
         channel_gains=cap.rig.cameras["rgb_left"].channel_gains,
     )
-    ok = np.isfinite(res.depth)
-    rays = left.rays(left.pixel_grid()[ok.ravel()])
-    z = res.depth[ok].astype(float)
-    points = left.C + rays * (z / (rays @ left.R[:, 2]))[:, None]
     plausible = float(res.traits.get("plausible_height_pct", (0.0, "%"))[0])
-    return depth_from_points(points, cams["ms800"], params.depth), plausible
+    return reproject_depth(res.depth, left, cams["ms800"], params.depth), plausible
 
 
 def control_points(cap, slave: str, plant: np.ndarray, n: int, seed: int):

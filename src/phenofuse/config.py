@@ -47,7 +47,7 @@ __all__ = [
     "iter_fields",
 ]
 
-#: Default sensor names of the thesis rig (SPEC §0), in ascending wavelength for the bands.
+#: Default sensor names of the thesis rig (docs/methods/README.md#the-thesis-rig), bands ascending.
 DEFAULT_SENSORS = (
     "rgb_left",
     "rgb_right",
@@ -224,13 +224,15 @@ class CameraConfig(Section):
 
 
 class StereoPairConfig(Section):
-    """The RGB stereo pair (``[stereo]``)."""
+    """The RGB stereo pair (``[stereo]``).
+
+    ``phenofuse calibrate stereo`` writes the pair's calibration (intrinsics, distortion and
+    the right camera's pose) into the two ``[cameras.NAME]`` tables of rig.toml itself: there
+    is no separate calibration file to name here.
+    """
 
     left: str = field("rgb_left", description="Left camera of the pair (reference of disparity)")
     right: str = field("rgb_right", description="Right camera of the pair")
-    calibration: str | None = field(
-        None, description="Optional stereo calibration file written by 'phenofuse calibrate stereo'"
-    )
 
 
 class IlsConfig(Section):
@@ -362,13 +364,14 @@ class PanelTarget(Section):
 
 
 class PanelConfig(Section):
-    """``panel.toml``: the reflectance panel (4 targets and an ArUco marker, SPEC §1)."""
+    """``panel.toml``: the reflectance panel, 4 targets and an ArUco marker
+    (docs/methods/calibration.md#response-curves)."""
 
     aruco_dictionary: str = field("DICT_4X4_50", description="OpenCV ArUco dictionary name")
     marker_id: int = field(0, description="Id of the panel's ArUco marker", ge=0)
     marker_size_mm: float = field(50.0, description="Side of the ArUco marker", unit="mm", gt=0)
     reference_target: str = field(
-        "dark_grey", description="Target used for the per-date BRF correction (SPEC §5)"
+        "dark_grey", description="Target used for the per-date BRF correction (thesis Ch. VII §5.4)"
     )
     targets: dict[str, PanelTarget] = field(
         default_factory=dict,

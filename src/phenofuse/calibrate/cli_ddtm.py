@@ -23,7 +23,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from phenofuse.calibrate.ddtm import DdtmParams, fit_ddtm
+from phenofuse.calibrate.ddtm import DdtmParams, fit_ddtm, read_ddtm
 from phenofuse.calibrate.targets import DiskTarget, find_disk_centroids
 from phenofuse.config import RigConfig
 from phenofuse.io.images import write_json, write_text
@@ -144,11 +144,7 @@ def ddtm(
 
 def load_ddtm(rig: RigConfig) -> dict:
     """The DDTM models named by ``rig.ddtm`` (``{slave: DdtmModel}``), or ``{}``."""
-    from phenofuse.calibrate.ddtm import DdtmModel
-
     if not rig.ddtm or rig.source is None:
         return {}
     path = Path(rig.ddtm)
-    path = path if path.is_absolute() else rig.source.parent / path
-    data = json.loads(path.read_text())
-    return {name: DdtmModel.from_dict(d) for name, d in data["slaves"].items()}
+    return read_ddtm(path if path.is_absolute() else rig.source.parent / path)

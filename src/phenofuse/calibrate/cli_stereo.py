@@ -1,4 +1,5 @@
-"""``phenofuse calibrate intrinsics`` and ``phenofuse calibrate stereo`` (SPEC §1).
+"""``phenofuse calibrate intrinsics`` and ``phenofuse calibrate stereo``
+(docs/methods/calibration.md).
 
 Both commands read target images (chessboard or heated-disk plate), calibrate with
 :mod:`phenofuse.calibrate.intrinsics`, print the mean reprojection error per camera and

@@ -1,4 +1,5 @@
-"""Distance-dependent transformation matrix (DDTM, thesis Ch. VI §4.3, Eq. 10; SPEC §1).
+"""Distance-dependent transformation matrix (DDTM, thesis Ch. VI §4.3, Eq. 10;
+docs/methods/calibration.md#ddtm).
 
 Two routes give the homography ``H(d)`` that maps slave pixels onto master pixels for
 objects at distance ``d`` from the master camera:
@@ -22,7 +23,9 @@ of the thesis' RMSE 2.7-8.6 px).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -41,7 +44,7 @@ Regressor = Literal["distance", "inverse_distance"]
 
 
 class DdtmParams(Section):
-    """``[calibrate.ddtm]``: fit of the distance-dependent homography from target centroids."""
+    """Options of `phenofuse calibrate ddtm`: fit of the distance-dependent homography."""
 
     alpha: float = cfield(
         0.05,
@@ -275,3 +278,15 @@ def fit_ddtm(
         ]
     )
     return DdtmFit(model, d, hs, rep, skipped)
+
+
+def read_ddtm(path: Path) -> dict[str, DdtmModel]:
+    """The DDTM models of a file written by ``phenofuse calibrate ddtm`` (``{slave: model}``).
+
+    Raises
+    ------
+    OSError, ValueError, KeyError
+        When the file is missing or not a DDTM file.
+    """
+    data = json.loads(Path(path).read_text())
+    return {name: DdtmModel.from_dict(d) for name, d in data["slaves"].items()}

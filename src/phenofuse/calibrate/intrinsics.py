@@ -1,4 +1,4 @@
-"""Camera and stereo-pair calibration (Zhang 2000; OpenCV), SPEC §1.
+"""Camera and stereo-pair calibration (Zhang 2000; OpenCV), docs/methods/calibration.md.
 
 * :func:`calibrate_intrinsics`: one camera from chessboard images, or from heated-disk
   target images (the only target a thermal camera sees).

@@ -1,4 +1,4 @@
-"""Camera response curves from reflectance-panel images (SPEC §1, thesis Ch. VII §4.2.2).
+"""Camera response curves from panel images (thesis Ch. VII §4.2.2, docs/methods/calibration.md).
 
 A response curve links the digital numbers of a camera to the exposure at the entrance of its
 objective, ``DN = f(Hlens) = Σ_{k=1..n} c_k Hlens^k`` (intercept forced to 0), with
@@ -65,7 +65,7 @@ __all__ = [
 
 
 class ResponseFitParams(Section):
-    """``[calibrate.response]``: response-curve fitting from panel images."""
+    """Options of `phenofuse calibrate response`: response-curve fitting from panel images."""
 
     model: Literal["linear", "polynomial"] = field(
         "linear", description="Response model DN = sum(c_k * Hlens^k), intercept 0"

@@ -1,4 +1,4 @@
-"""Calibration targets: chessboard corners and heated-disk centroids (SPEC §1).
+"""Calibration targets: chessboard corners and heated-disk centroids (docs/methods/calibration.md).
 
 * Chessboard (thesis: 10 x 7 squares of 24 or 26 mm): corners by
   ``cv2.findChessboardCornersSB`` (sub-pixel accurate), else the classic detector refined by

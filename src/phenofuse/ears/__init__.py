@@ -1,4 +1,4 @@
-"""Wheat-ear detection, segmentation, counting and density (SPEC §3, thesis Ch. V).
+"""Wheat-ear detection, segmentation, counting and density (docs/methods/ears.md, thesis Ch. V).
 
 - :class:`EarDetector` interface, adapter registry (:func:`register_detector`,
   :func:`make_detector`, :func:`available_detectors`) and the ONNX YOLO adapter

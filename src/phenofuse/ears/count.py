@@ -2,7 +2,8 @@
 
 :func:`detect_ears` runs a detector over the tiles of an RGB image and merges the boxes;
 :func:`ears_capture` adds the box masks, the assembled mask with the junction fill, the
-junction-corrected count and the ear density (SPEC §3). Both are pure: arrays and typed
+junction-corrected count and the ear density (docs/methods/ears.md#ear-count,
+#ear-density). Both are pure: arrays and typed
 parameters in, a small dataclass out.
 """
 

@@ -1,4 +1,4 @@
-"""Detection and segmentation metrics (thesis Ch. V §4.1.4 and §4.2.2, SPEC §3).
+"""Detection and segmentation metrics (thesis Ch. V §4.1.4, §4.2.2; docs/methods/ears.md#metrics).
 
 Boxes: a prediction is a true positive when it matches a labelled ear with IoU >= 0.5
 (greedy by descending score, each label matched once, as COCOeval does); precision

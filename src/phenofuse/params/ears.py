@@ -1,4 +1,4 @@
-"""Parameters of the ear stage (``[ears]`` table, SPEC §3, thesis Ch. V).
+"""Parameters of the ear stage (``[ears]`` table, docs/methods/ears.md, thesis Ch. V).
 
 Defaults follow the thesis: a YOLO-family detector fed with the four 1280 x 1024 quarters of a
 2560 x 2048 RGB image, each resized to 1024 x 1024 (GWHD scale); box proposals merged across

@@ -1,4 +1,4 @@
-"""Parameters of the organ masks (``[organs]``, SPEC §5 and §6).
+"""Parameters of the organ masks (``[organs]``, docs/methods/organs.md).
 
 Defaults were checked on the phenofuse simulator (``tests/radiometry/test_simulated.py``,
 ``docs/radiometry.md``): sunny and overcast captures from BBCH 32 to 85, with and without

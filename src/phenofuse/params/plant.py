@@ -6,7 +6,7 @@ from phenofuse.params.base import Section, field
 
 
 class PlantMaskParams(Section):
-    """``[plant]``: plant / background mask (SPEC §5 on 800 nm, SPEC §2 ExR on RGB)."""
+    """``[plant]``: plant / background mask (800 nm or RGB Excess Red, docs/methods/organs.md)."""
 
     nir_search_range: list[float] = field(
         default_factory=lambda: [20.0, 60.0],

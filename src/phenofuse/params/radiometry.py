@@ -1,4 +1,4 @@
-"""Parameters of the reflectance stage (``[radiometry]``, SPEC §5)."""
+"""Parameters of the reflectance stage (``[radiometry]``, docs/methods/radiometry.md)."""
 
 from __future__ import annotations
 

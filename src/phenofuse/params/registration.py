@@ -1,4 +1,4 @@
-"""Parameters of the registration stage (``[register]``, SPEC §4, thesis Tables 13 and 15)."""
+"""Parameters of the registration stage (``[registration]``, docs/methods/registration.md)."""
 
 from __future__ import annotations
 
@@ -204,7 +204,7 @@ class DepthParams(Section):
 
 
 class PlausibilityParams(Section):
-    """Automatic QA of transforms and slave images (SPEC §4 validation)."""
+    """Automatic QA of transforms and slaves (docs/methods/registration.md#plausibility-qa)."""
 
     max_deviation_mm: float = field(
         8.0,
@@ -352,7 +352,7 @@ def _default_strategies() -> dict[str, StrategyConfig]:
 
 
 class RegistrationParams(Section):
-    """``[register]``: align every camera onto the 800-nm master (SPEC §4)."""
+    """``[registration]``: every camera onto the 800-nm master (docs/methods/registration.md)."""
 
     strategy: Strategy = field(
         "depth",
@@ -370,7 +370,7 @@ class RegistrationParams(Section):
     )
     plant_mask_error_slaves: list[str] = field(
         default_factory=lambda: ["ms900"],
-        description="Slaves whose NIR plant mask is compared with the master's (SPEC §4)",
+        description="Slaves whose NIR plant mask is compared with the master's (plant-mask error)",
     )
     default_distance_m: float = field(
         1.45,

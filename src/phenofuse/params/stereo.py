@@ -1,4 +1,4 @@
-"""Parameters of the stereo stage (``[stereo_matching]`` table, SPEC §2).
+"""Parameters of the stereo stage (``[stereo]`` table, docs/methods/stereo.md).
 
 Defaults come from the thesis (Ch. IV): rectification (Bouguet), 2 x 2 averaging to
 1280 x 1024, OpenCV SGBM with a 9-px block for 8-bit input (15 px for 12-bit), uniqueness 5,

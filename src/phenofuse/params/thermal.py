@@ -8,7 +8,7 @@ from phenofuse.params.base import Section, field
 
 
 class ThermalParams(Section):
-    """``[traits.thermal]``: sunny-leaf temperature and CWSI (SPEC §6)."""
+    """``[traits.thermal]``: sunny-leaf temperature and CWSI (docs/methods/traits.md#cwsi)."""
 
     window_min: float = field(
         5.0,

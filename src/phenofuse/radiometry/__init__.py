@@ -1,4 +1,5 @@
-"""Digital numbers to reflectance (BRF), sun position and sky conditions (SPEC §5).
+"""Digital numbers to reflectance (BRF), sun position and sky conditions
+(docs/methods/radiometry.md).
 
 The response-curve model itself (:class:`~phenofuse.calibrate.response.ResponseCurve`) and
 the band-integral convention (:mod:`phenofuse.io.spectra`) live in lower layers and are

@@ -1,4 +1,4 @@
-"""Multimodal registration onto the 800-nm master (SPEC §4, thesis Ch. VI).
+"""Multimodal registration onto the 800-nm master (docs/methods/registration.md, thesis Ch. VI).
 
 Public API
 ----------
@@ -18,6 +18,7 @@ from phenofuse.register.depth import (
     master_to_slave,
     occlusion_mask,
     register_depth,
+    reproject_depth,
 )
 from phenofuse.register.fusion import FusedProducts, common_zone, fuse
 from phenofuse.register.methods import (
@@ -61,6 +62,7 @@ __all__ = [
     "canopy_distance",
     "common_zone",
     "depth_from_points",
+    "reproject_depth",
     "feature_availability",
     "fill_depth_holes",
     "fuse",

@@ -1,4 +1,4 @@
-"""Common zone and fused products (SPEC §4 "Fusion", thesis Ch. VI §5.4-5.5)."""
+"""Common zone and fused products (docs/methods/registration.md#fusion, thesis Ch. VI §5.4-5.5)."""
 
 from __future__ import annotations
 

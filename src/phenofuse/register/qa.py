@@ -1,4 +1,4 @@
-"""Automatic quality assessment of registrations (SPEC §4 validation).
+"""Automatic quality assessment of registrations (docs/methods/registration.md#plausibility-qa).
 
 * slave image checks (black / flat, blurred) before anything is warped;
 * plausibility of each transform against the DDTM expectation: how far it reads the slave
@@ -473,7 +473,8 @@ def field_plausibility(
 def plant_mask_error(
     master_mask: np.ndarray, slave_mask: np.ndarray, valid: np.ndarray | None = None
 ) -> float:
-    """Plant-mask error (SPEC §4): % of slave plant pixels that are not plant in the master.
+    """Plant-mask error: % of slave plant pixels that are not plant in the master
+    (docs/methods/registration.md#plant-mask-error).
 
     Parameters
     ----------

@@ -91,7 +91,8 @@ class SlaveRegistration:
     seconds : float
         Wall time for this slave (s).
     plant_mask_error_pct : float or None
-        Plant-mask error against the master (SPEC §4) when computed.
+        Plant-mask error against the master (docs/methods/registration.md#plant-mask-error)
+        when computed.
     sharpness_ratio : float or None
         Sharpness of the slave relative to the master (blur check).
     """
@@ -423,7 +424,7 @@ def register_capture(
     full_scale: dict[str, float] | None = None,
     depth_range_m: tuple[float, float] | None = None,
 ) -> RegistrationResult:
-    """Register every slave of a capture onto the master and fuse (SPEC §4).
+    """Register every slave of a capture onto the master and fuse (docs/methods/registration.md).
 
     Parameters
     ----------

@@ -132,7 +132,8 @@ def make_rig(
     names = list(layout) if names is None else names
     specs = {
         "mono": (1280, 1024, 38.26),
-        "rgb": (1280, 1024, 44.3),  # the RGB camera after the 2 x 2 averaging of SPEC §2
+        # the RGB camera after the 2 x 2 binning of docs/methods/stereo.md#binning
+        "rgb": (1280, 1024, 44.3),
         "thermal": (640, 480, 33.0),
     }
 

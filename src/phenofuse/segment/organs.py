@@ -1,4 +1,4 @@
-"""Organ masks on BRF maps (SPEC §5, thesis Ch. VII §4.3 and Ch. VIII §3).
+"""Organ masks on BRF maps (docs/methods/organs.md, thesis Ch. VII §4.3 and Ch. VIII §3).
 
 1. Plant vs soil: the 800-nm BRF above the soil / plant valley of its histogram
    (:func:`nir_valley`): the first valley of the smoothed histogram, inside the search

@@ -1,4 +1,4 @@
-"""Plant / background masks (SPEC §2 and §5).
+"""Plant / background masks (docs/methods/organs.md#plant-mask, #excess-red).
 
 * Near-infrared: vegetation is bright at 800 nm and soil dark, so the histogram of the band
   is bimodal; the threshold is the first local minimum of the (smoothed) histogram inside a
@@ -207,7 +207,7 @@ def rgb_plant_mask(
     adaptive: bool = True,
     max_valley_ratio: float = 0.7,
 ) -> tuple[np.ndarray, float, str]:
-    """Plant mask ``ExR < t`` of an RGB image (SPEC §2).
+    """Plant mask ``ExR < t`` of an RGB image (docs/methods/organs.md#excess-red).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Stereo depth, height and 3-D descriptors of the RGB pair (SPEC §2, thesis Ch. IV).
+"""Stereo depth, height and 3-D descriptors of the RGB pair (docs/methods/stereo.md, thesis Ch. IV).
 
 Public API: :func:`stereo_capture` (one capture, what the pipeline step calls),
 :func:`rectify_pair`, :func:`compute_disparity`, :func:`depth_from_disparity`,

@@ -1,4 +1,4 @@
-"""3-D descriptors of the canopy from the height map and the 3-D points (SPEC §2).
+"""3-D descriptors of the canopy from the height map and the 3-D points (docs/methods/stereo.md).
 
 * Height descriptors: median, 75th and 95th percentiles and mean of plant-pixel heights.
 * Ear-top height: mean over ear objects of each object's 95th-percentile height.
@@ -414,7 +414,7 @@ def height_traits(
     min_plant_pixels: int = 100,
     min_ear_pixels: int = 20,
 ) -> dict[str, Trait]:
-    """Height traits of one capture (trait vocabulary of DESIGN.md).
+    """Height traits of one capture (trait vocabulary of docs/data-format.md).
 
     With a known ground distance the height descriptors use the plausible heights only
     (``[0, ground - plausible_min_distance_m]``, the pixels ``plausible_height_pct``

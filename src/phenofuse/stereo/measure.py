@@ -1,4 +1,5 @@
-"""One stereo capture: from the raw RGB pair to depth, height and 3-D traits (SPEC §2)."""
+"""One stereo capture: from the raw RGB pair to depth, height and 3-D traits
+(docs/methods/stereo.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Vegetation indices (SPEC §6): a registry, so a new index is one entry.
+"""Vegetation indices (docs/methods/traits.md#vegetation-indices): a registry, so a new index
+is one entry.
 
 Each index is a function of band reflectances (BRF arrays keyed by centre wavelength in nm).
 """
