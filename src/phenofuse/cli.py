@@ -55,8 +55,9 @@ def _print_problem(p) -> None:
     """One validation problem: severity, file, [key or line/column], message."""
     colour = "red" if p.severity == "error" else "yellow"
     where = f" [bold]{escape('[' + p.where + ']')}[/]" if p.where else ""
+    fix = f" [dim](fix: {escape(p.fix)})[/]" if getattr(p, "fix", "") else ""
     err.print(
-        f"[{colour}]{p.severity}[/]: {escape(p.file)}{where}: {escape(p.message)}",
+        f"[{colour}]{p.severity}[/]: {escape(p.file)}{where}: {escape(p.message)}{fix}",
         highlight=False,
     )
 
@@ -150,11 +151,28 @@ def run(
         list[str] | None, typer.Option("--only", help="Only (re)compute this step (repeatable)")
     ] = None,
     force: Annotated[bool, typer.Option(help="Recompute cached results")] = False,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Validation warnings stop the run as errors do")
+    ] = False,
+    keep_failures: Annotated[
+        bool,
+        typer.Option(
+            "--keep-failures",
+            help="Reuse cached failures of steps whose inputs did not change (by default a "
+            "failed step is computed again)",
+        ),
+    ] = False,
+    report: Annotated[bool, typer.Option(help="Write results/report/index.html")] = True,
     progress: Annotated[bool | None, typer.Option(help="Show the progress bar")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging")] = False,
 ) -> None:
-    """Run the pipeline on a campaign and write results/ (DuckDB, traits, rasters, log)."""
-    from phenofuse.pipeline.runner import CampaignInvalid, run_campaign
+    """Run the pipeline on a campaign and write results/ (DuckDB, traits, rasters, log).
+
+    Exit status: 0 every capture succeeded; 1 some capture failed or was partial, or a
+    manifest row was rejected (results of the others are written); 2 the campaign is invalid
+    (nothing was run; with --strict, warnings count).
+    """
+    from phenofuse.pipeline.runner import EXIT_INVALID, CampaignInvalid, run_campaign
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING)
     try:
@@ -166,15 +184,19 @@ def run(
             force=force,
             progress=progress,
             console=err,
+            report=report,
+            strict=strict,
+            keep_failures=keep_failures,
         )
     except CampaignInvalid as exc:
-        for p in exc.report.errors:
+        for p in exc.report.problems:
             _print_problem(p)
-        err.print("fix these problems (see 'phenofuse validate') and run again")
-        raise typer.Exit(2) from exc
+        more = " (--strict: warnings count)" if strict else ""
+        err.print(f"fix these problems (see 'phenofuse validate') and run again{more}")
+        raise typer.Exit(EXIT_INVALID) from exc
     except KeyError as exc:
         err.print(f"[red]error[/]: {exc.args[0]}")
-        raise typer.Exit(2) from exc
+        raise typer.Exit(EXIT_INVALID) from exc
     c = summary.status_counts
     err.print(
         f"{summary.n_captures} captures: {c.get('ok', 0)} ok, {c.get('partial', 0)} partial, "
@@ -187,6 +209,15 @@ def run(
         f"results: {o / 'results.duckdb'}\ntraits:  {o / 'traits.parquet'}, "
         f"{o / 'traits.csv'}\nrasters: {o / 'captures'}\nlog:     {o / 'run.log'}"
     )
+    if summary.exit_code:
+        n_rows = (
+            f", {summary.rejected_rows} manifest row(s) rejected" if summary.rejected_rows else ""
+        )
+        err.print(
+            f"[red]{len(summary.failed)} capture(s) failed or partial{n_rows}[/]: see the qc "
+            f"table and {o / 'run.log'}"
+        )
+        raise typer.Exit(summary.exit_code)
 
 
 ModelOpt = Annotated[

@@ -40,6 +40,7 @@ def campaign10(tmp_path) -> Path:
     return tiny_campaign(tmp_path / "c10", n_captures=10, n_plots=5, seed=3)
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
     root = campaign10.parent
     (root / "images" / "C003_ms800.tif").write_bytes(b"II*\x00 this is not a tiff")  # corrupt
@@ -97,6 +98,7 @@ def test_bad_inputs_are_flagged_and_the_rest_completes(campaign10):
     assert len(csv) == len(traits)
 
 
+@pytest.mark.slow
 def test_a_capture_with_no_usable_sensor_fails_alone(campaign10):
     root = campaign10.parent
     (root / "images" / "C002_ms800.tif").write_bytes(b"garbage")
@@ -106,6 +108,7 @@ def test_a_capture_with_no_usable_sensor_fails_alone(campaign10):
     assert "C002" not in set(_traits(summary.output_dir).capture_id)
 
 
+@pytest.mark.slow
 def test_rerun_uses_the_cache_and_force_recomputes(campaign10):
     first = run_campaign(campaign10, workers=1, progress=False)
     n_steps = first.step_counts["computed"] // 10  # steps each capture runs
@@ -142,6 +145,7 @@ def test_invalid_configuration_stops_before_work(campaign10):
         run_campaign(campaign10, workers=1, progress=False)
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_without_recomputing(tmp_path):
     campaign = tiny_campaign(tmp_path / "kill", n_captures=40, n_plots=4, seed=5, size=(256, 320))
     reference = tmp_path / "ref"
@@ -186,6 +190,7 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
     assert cached == markers
 
 
+@pytest.mark.slow
 def test_local_pool_and_dask_give_the_same_table(tmp_path):
     from distributed import LocalCluster
 

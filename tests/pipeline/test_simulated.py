@@ -47,6 +47,7 @@ def _canopy(folder):
     return captures[captures.kind == "canopy"].capture_id.tolist()
 
 
+@pytest.mark.slow
 def test_every_step_runs(run):
     folder, summary = run
     con = duckdb.connect(str(summary.output_dir / "results.duckdb"), read_only=True)
@@ -74,6 +75,7 @@ def test_every_step_runs(run):
     assert (brf.message != brf.reason).all(), brf
 
 
+@pytest.mark.slow
 def test_image_reflectance_matches_truth(run):
     folder, summary = run
     traits = pd.read_parquet(summary.output_dir / "traits.parquet")
@@ -99,12 +101,14 @@ def test_image_reflectance_matches_truth(run):
         assert ndvi == pytest.approx(truth["indices"]["image"]["ndvi"], abs=0.05)
 
 
+@pytest.mark.slow
 def test_registration_and_masks_are_consistent(run):
     folder, summary = run
     traits = pd.read_parquet(summary.output_dir / "traits.parquet")
     for cid in _canopy(folder):
         t = traits[traits.capture_id == cid].set_index(["organ", "trait"])
-        # 900 nm plant pixels that are not plant at 800 nm (SPEC §4): thesis 7-12 %
+        # 900 nm plant pixels that are not plant at 800 nm (plant-mask error,
+        # docs/methods/registration.md#plant-mask-error): thesis 7-12 %
         assert t.loc[("plant", "plant_mask_error"), "value"] < 10.0
         truth = json.loads((folder / "truth" / cid / "summary.json").read_text())
         assert t.loc[("image", "plant_ratio"), "value"] == pytest.approx(
@@ -127,6 +131,7 @@ def test_registration_and_masks_are_consistent(run):
             assert (y1 - y0, x1 - x0) in (shape[:2], shape[-2:]), (name, shape)
 
 
+@pytest.mark.slow
 def test_a_blurred_slave_is_flagged_once_and_the_others_register(tmp_path):
     """A slave that cannot be registered gets one qc row (code and reason), not two."""
     import cv2

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -32,11 +33,12 @@ from rich.progress import (
 import phenofuse
 from phenofuse.capture import Campaign, Capture, load_campaign
 from phenofuse.config import CampaignConfig
+from phenofuse.pipeline.context import campaign_context, load_panel
 from phenofuse.pipeline.framework import Step
-from phenofuse.pipeline.steps import STEPS, campaign_context, load_panel, step_by_name
+from phenofuse.pipeline.steps import STEPS, step_by_name
 from phenofuse.pipeline.store import Store
 from phenofuse.pipeline.worker import CaptureResult, Job, process_capture
-from phenofuse.validate import ValidationReport, validate_campaign
+from phenofuse.validate import Problem, ValidationReport, validate_campaign
 
 log = logging.getLogger("phenofuse")
 
@@ -45,11 +47,18 @@ FLUSH_EVERY = 64
 FLUSH_S = 2.0
 
 
+#: Exit status of ``phenofuse run`` (and ``validate``).
+EXIT_OK, EXIT_SOME_FAILED, EXIT_INVALID = 0, 1, 2
+
+#: Validation problems printed by ``run`` before "... and N more".
+MAX_PRINTED_PROBLEMS = 20
+
+
 class CampaignInvalid(Exception):
-    """The campaign cannot be run; ``report`` lists every problem."""
+    """The campaign cannot be run; ``report`` lists every problem that stops it."""
 
     def __init__(self, report: ValidationReport):
-        super().__init__("\n".join(str(p) for p in report.errors))
+        super().__init__("\n".join(str(p) for p in report.problems))
         self.report = report
 
 
@@ -65,10 +74,17 @@ class RunSummary:
     duration_s: float
     results: list[CaptureResult] = field(default_factory=list)
     rejected_rows: int = 0
+    problems: list[Problem] = field(default_factory=list)
 
     @property
     def failed(self) -> list[CaptureResult]:
         return [r for r in self.results if r.status in ("failed", "partial")]
+
+    @property
+    def exit_code(self) -> int:
+        """``EXIT_OK`` when every capture succeeded, ``EXIT_SOME_FAILED`` when a capture
+        failed or was partial, or a manifest row was rejected."""
+        return EXIT_SOME_FAILED if self.failed or self.rejected_rows else EXIT_OK
 
 
 class RunLog:
@@ -158,6 +174,30 @@ def _selected_steps(steps: tuple[Step, ...], only: Iterable[str] | None) -> froz
     return frozenset(names)
 
 
+def _validated(config_path: Path, strict: bool, console: Console) -> list[Problem]:
+    """Validate the campaign as ``phenofuse validate`` does and print its problems.
+
+    Configuration-level errors (and, with ``strict``, every warning) stop the run; row- and
+    image-level ones become qc flags of their captures.  Returns the problems to store.
+    """
+    problems = validate_campaign(config_path).problems
+    fatal = [p for p in problems if p.severity == "error" and not _is_row_level(p)]
+    if strict:
+        fatal += [p for p in problems if p.severity == "warning"]
+    if fatal:
+        raise CampaignInvalid(ValidationReport(fatal))
+    shown = sorted(problems, key=lambda p: (p.severity != "error", p.file))
+    for p in shown[:MAX_PRINTED_PROBLEMS]:
+        colour = "red" if p.severity == "error" else "yellow"
+        console.print(f"[{colour}]{p.severity}[/]: {escape(str(p).partition(': ')[2])}")
+    if len(shown) > MAX_PRINTED_PROBLEMS:
+        console.print(
+            f"... and {len(shown) - MAX_PRINTED_PROBLEMS} more (see 'phenofuse validate' and "
+            "the qc table)"
+        )
+    return problems
+
+
 def run_campaign(
     config_path: str | Path,
     workers: int | None = None,
@@ -169,6 +209,8 @@ def run_campaign(
     console: Console | None = None,
     on_result: Callable[[CaptureResult], None] | None = None,
     report: bool = True,
+    strict: bool = False,
+    keep_failures: bool = False,
 ) -> RunSummary:
     """Run the pipeline on a campaign.
 
@@ -186,12 +228,16 @@ def run_campaign(
         Recompute even when a cached result exists (only the ``only`` steps if given).
     progress
         Show a progress bar (default: ``processing.progress`` and a terminal).
-    steps
-        The step declarations (the default pipeline unless testing).
-    console
-        Where messages go (rich console on stderr by default).
+    steps, console
+        The step declarations (the default pipeline unless testing); where messages go
+        (rich console on stderr by default).
     report
         Write ``results/report/index.html`` at the end.
+    strict
+        Validation warnings stop the run as errors do.
+    keep_failures
+        Reuse the cached failures of steps whose inputs did not change (by default a failed
+        step is computed again on every run).
 
     Raises
     ------
@@ -201,10 +247,7 @@ def run_campaign(
     t0 = time.perf_counter()
     console = console or Console(stderr=True)
     config_path = Path(config_path).resolve()
-    report = validate_campaign(config_path, check_images=False)
-    fatal = [p for p in report.errors if _is_fatal(p)]
-    if fatal:
-        raise CampaignInvalid(ValidationReport(fatal))
+    problems = _validated(config_path, strict, console)
     cfg = CampaignConfig.load(config_path)
     campaign: Campaign = load_campaign(cfg)
     out = cfg.output_dir
@@ -216,149 +259,47 @@ def run_campaign(
     executor = f"dask:{scheduler}" if scheduler else f"local:{n_workers}"
     only_set = _selected_steps(steps, only)
 
-    manifest_qc: dict[str, list[tuple[str, str]]] = {}
-    rejected = []
-    for issue in campaign.issues:
-        if issue.fatal_for_row:
-            rejected.append(issue)
-        else:
-            manifest_qc.setdefault(issue.capture_id, []).append((issue.reason, issue.message))
-    params = {s.section: cfg.section(s.section) for s in steps if s.section}
-    panel_cfg = load_panel(cfg)
-    job = Job(
-        out,
-        campaign.rig,
-        tuple(steps),
-        params,
-        cfg.qc,
-        only_set,
-        force,
-        manifest_qc,
-        {"panel_config": panel_cfg},
-        cfg.site.timezone,
+    job, rejected, params, panel_cfg = _make_job(
+        cfg, campaign, steps, only_set, force, keep_failures
     )
     captures = campaign.captures
-
     store = Store(out / "results.duckdb")
-    status_counts: Counter = Counter()
-    step_counts: Counter = Counter()
+    counts = _Counts()
     results: list[CaptureResult] = []
     try:
-        store.start_run(
-            run_id,
-            phenofuse.__version__,
-            str(config_path),
-            config_hash(cfg),
-            executor,
-            n_workers,
-            len(captures),
-        )
-        store.keep_only([c.capture_id for c in captures])
-        runlog.event(
-            "run_started",
-            config=str(config_path),
-            executor=executor,
-            n_captures=len(captures),
-            only=sorted(only_set or []),
-            force=force,
-            version=phenofuse.__version__,
-        )
-        for issue in rejected:
-            runlog.event(
-                "row_rejected",
-                level="warning",
-                line=issue.line,
-                reason=issue.reason,
-                message=issue.message,
-            )
-            store.record_rejected_row(issue.capture_id, issue.reason, issue.message, run_id)
-            console.print(f"[yellow]warning[/]: {issue.message}")
-        show = cfg.processing.progress if progress is None else progress
-        bar = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("captures"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=console,
-            disable=not show,
-            transient=False,
-        )
+        info = _RunInfo(run_id, config_path, executor, n_workers, only_set, force)
+        _start(store, runlog, console, info, cfg, captures, problems, rejected)
 
         def mapper(job_: Job, batch: list[Capture]):
             if scheduler:
                 return _map_dask(job_, batch, scheduler)
             return _map_local(job_, batch, n_workers)
 
-        # Panel captures first: the canopy captures of their date read what they measured.
-        panels = [c for c in captures if c.kind == "panel"]
-        canopy = [c for c in captures if c.kind != "panel"]
-        with bar:
+        show = cfg.processing.progress if progress is None else progress
+        with _progress_bar(console, show) as bar:
             task = bar.add_task(cfg.campaign.name, total=len(captures))
-            pending: list[CaptureResult] = []
-            last_flush = time.monotonic()
-            for phase in ("panel", "canopy"):
-                batch = panels if phase == "panel" else canopy
-                if phase == "canopy":
-                    job = replace(
-                        job, context=campaign_context(panel_cfg, results, campaign, params)
-                    )
-                if not batch:
-                    continue
-                for res in mapper(job, batch):
-                    pending.append(res)
-                    results.append(res)
-                    status_counts[res.status] += 1
-                    for s in res.steps:
-                        if s.status in ("ok", "failed"):
-                            step_counts["cached" if s.cached else "computed"] += 1
-                        level = "warning" if s.status == "failed" else "info"
-                        if s.status != "not_applicable":
-                            runlog.event(
-                                "step",
-                                level=level,
-                                capture_id=res.capture_id,
-                                step=s.step,
-                                status=s.status,
-                                cached=s.cached,
-                                duration_s=round(s.duration_s, 4),
-                                reason=s.reason,
-                                message=s.message,
-                            )
-                    for q in res.qc:
-                        if q["severity"] == "error":
-                            console.print(
-                                f"[red]{res.capture_id}[/] {q['step']}: {q['message']}",
-                                highlight=False,
-                            )
-                    runlog.event(
-                        "capture_done",
-                        capture_id=res.capture_id,
-                        status=res.status,
-                        computed=res.computed,
-                        duration_s=round(res.duration_s, 4),
-                    )
-                    if on_result is not None:
-                        on_result(res)
-                    bar.advance(task)
-                    # DuckDB commits are batched (a commit costs milliseconds); the cache markers
-                    # already hold every finished result, so a kill loses nothing.
-                    if len(pending) >= FLUSH_EVERY or time.monotonic() - last_flush > FLUSH_S:
-                        store.record(pending, run_id)
-                        pending, last_flush = [], time.monotonic()
-                store.record(pending, run_id)  # panel results are durable before canopy runs
-                pending = []
+            recorder = _Recorder(store, runlog, run_id, console, counts, on_result)
+            # Panel captures first: the canopy captures of their date read what they measured.
+            panels = [c for c in captures if c.kind == "panel"]
+            canopy = [c for c in captures if c.kind != "panel"]
+            for res in mapper(job, panels) if panels else ():
+                results.append(recorder.add(res))
+                bar.advance(task)
+            recorder.flush()  # panel results are durable before canopy runs
+            job = replace(job, context=campaign_context(panel_cfg, results, campaign, params))
+            for res in mapper(job, canopy) if canopy else ():
+                results.append(recorder.add(res))
+                bar.advance(task)
+            recorder.flush()
         store.export(out, cfg.site.timezone)
-        store.finish_run(run_id, "finished", {**status_counts, **step_counts})
+        store.finish_run(run_id, "finished", counts.as_dict())
         runlog.event(
             "run_finished",
             duration_s=round(time.perf_counter() - t0, 3),
-            **{f"n_{k}": v for k, v in {**status_counts, **step_counts}.items()},
+            **{f"n_{k}": v for k, v in counts.as_dict().items()},
         )
     except BaseException as exc:
-        store.finish_run(run_id, f"aborted: {type(exc).__name__}", {**status_counts, **step_counts})
+        store.finish_run(run_id, f"aborted: {type(exc).__name__}", counts.as_dict())
         runlog.event("run_aborted", level="error", error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
@@ -370,12 +311,173 @@ def run_campaign(
         run_id,
         out,
         len(captures),
-        status_counts,
-        step_counts,
+        counts.status,
+        counts.steps,
         time.perf_counter() - t0,
         results,
         len(rejected),
+        problems,
     )
+
+
+def _make_job(cfg, campaign, steps, only_set, force, keep_failures):
+    """The job every worker receives, the rejected manifest rows, the step parameters and
+    the panel description."""
+    manifest_qc: dict[str, list[tuple[str, str]]] = {}
+    rejected = []
+    for issue in campaign.issues:
+        if issue.fatal_for_row:
+            rejected.append(issue)
+        else:
+            manifest_qc.setdefault(issue.capture_id, []).append((issue.reason, issue.message))
+    params = {s.section: cfg.section(s.section) for s in steps if s.section}
+    panel_cfg = load_panel(cfg)
+    job = Job(
+        output_dir=cfg.output_dir,
+        rig=campaign.rig,
+        steps=tuple(steps),
+        params=params,
+        qc_params=cfg.qc,
+        only=only_set,
+        force=force,
+        keep_failures=keep_failures,
+        manifest_qc=manifest_qc,
+        context={"panel_config": panel_cfg},
+        timezone=cfg.site.timezone,
+    )
+    return job, rejected, params, panel_cfg
+
+
+@dataclass(frozen=True)
+class _RunInfo:
+    run_id: str
+    config_path: Path
+    executor: str
+    n_workers: int
+    only: frozenset[str] | None
+    force: bool
+
+
+def _start(store, runlog, console, info: _RunInfo, cfg, captures, problems, rejected) -> None:
+    """Open the run in the store and the log: validation problems, rejected manifest rows."""
+    store.start_run(
+        info.run_id,
+        phenofuse.__version__,
+        str(info.config_path),
+        config_hash(cfg),
+        info.executor,
+        info.n_workers,
+        len(captures),
+    )
+    store.keep_only([c.capture_id for c in captures])
+    store.record_validation(problems, info.run_id)
+    runlog.event(
+        "run_started",
+        config=str(info.config_path),
+        executor=info.executor,
+        n_captures=len(captures),
+        only=sorted(info.only or []),
+        force=info.force,
+        version=phenofuse.__version__,
+    )
+    for p in problems:
+        runlog.event("validation", level=p.severity, file=p.file, where=p.where, message=p.message)
+    for issue in rejected:
+        runlog.event(
+            "row_rejected",
+            level="warning",
+            line=issue.line,
+            reason=issue.reason,
+            message=issue.message,
+        )
+        store.record_rejected_row(issue.capture_id, issue.reason, issue.message, info.run_id)
+        console.print(f"[yellow]warning[/]: {escape(issue.message)}")
+
+
+def _progress_bar(console: Console, show: bool) -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("captures"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        disable=not show,
+        transient=False,
+    )
+
+
+@dataclass
+class _Counts:
+    status: Counter = field(default_factory=Counter)
+    steps: Counter = field(default_factory=Counter)
+
+    def as_dict(self) -> dict[str, int]:
+        return {**self.status, **self.steps}
+
+
+@dataclass
+class _Recorder:
+    """Logs each capture's result and writes the store in batches.
+
+    DuckDB commits are batched (a commit costs milliseconds); the cache markers already hold
+    every finished result, so a kill loses nothing.
+    """
+
+    store: Store
+    runlog: RunLog
+    run_id: str
+    console: Console
+    counts: _Counts
+    on_result: Callable[[CaptureResult], None] | None
+    pending: list[CaptureResult] = field(default_factory=list)
+    last_flush: float = field(default_factory=time.monotonic)
+
+    def add(self, res: CaptureResult) -> CaptureResult:
+        self.counts.status[res.status] += 1
+        for s in res.steps:
+            if s.status in ("ok", "failed"):
+                self.counts.steps["cached" if s.cached else "computed"] += 1
+            if s.status == "not_applicable":
+                continue
+            extra = {"traceback": s.traceback} if s.traceback else {}
+            self.runlog.event(
+                "step",
+                level="warning" if s.status == "failed" else "info",
+                capture_id=res.capture_id,
+                step=s.step,
+                status=s.status,
+                cached=s.cached,
+                duration_s=round(s.duration_s, 4),
+                reason=s.reason,
+                message=s.message,
+                **extra,
+            )
+        for q in res.qc:
+            if q["severity"] == "error":
+                self.console.print(
+                    f"[red]{res.capture_id}[/] {q['step']}: {escape(q['message'])}",
+                    highlight=False,
+                )
+        self.runlog.event(
+            "capture_done",
+            capture_id=res.capture_id,
+            status=res.status,
+            computed=res.computed,
+            duration_s=round(res.duration_s, 4),
+        )
+        if self.on_result is not None:
+            self.on_result(res)
+        self.pending.append(res)
+        if len(self.pending) >= FLUSH_EVERY or time.monotonic() - self.last_flush > FLUSH_S:
+            self.flush()
+        return res
+
+    def flush(self) -> None:
+        self.store.record(self.pending, self.run_id)
+        self.pending, self.last_flush = [], time.monotonic()
 
 
 def _report(out: Path, config_path: Path, run_id: str, console: Console) -> None:
@@ -394,6 +496,7 @@ def _report(out: Path, config_path: Path, run_id: str, console: Console) -> None
         runlog.close()
 
 
-def _is_fatal(problem) -> bool:
-    """Configuration-level errors stop the run; per-row/per-image ones become qc flags."""
-    return not problem.where.startswith("line ")
+def _is_row_level(problem: Problem) -> bool:
+    """Row- and image-level problems (``line N, ...``) become qc flags; the others are the
+    campaign's and stop the run."""
+    return problem.where.startswith("line ")

@@ -5,7 +5,8 @@ Tables (``results/results.duckdb``)
 ``captures``  one row per capture: plot, time, kind, sensors, status, qc summary, last run.
 ``traits``    long format ``capture_id, plot_id, time, organ, trait, value, unit, qc, method,
               step`` — every value is a trait / method / scale (unit) record.
-``qc``        every problem met: capture, step, reason, message, severity.
+``qc``        every problem met: capture, step, reason, message, severity, fix; the
+              campaign's validation problems have ``step = 'validate'`` and no capture.
 ``runs``      one row per ``phenofuse run``: times, version, configuration hash, counts.
 
 Every capture is written in one transaction, so a killed run loses nothing it recorded.
@@ -35,7 +36,7 @@ TRAIT_COLUMNS = [
     "method",
     "step",
 ]
-QC_COLUMNS = ["capture_id", "step", "reason", "message", "severity"]
+QC_COLUMNS = ["capture_id", "step", "reason", "message", "severity", "fix"]
 _TRAIT_SCHEMA = pa.schema(
     [(c, pa.float64() if c == "value" else pa.string()) for c in TRAIT_COLUMNS]
 )
@@ -50,7 +51,8 @@ CREATE TABLE IF NOT EXISTS traits (
     value DOUBLE, unit VARCHAR, qc VARCHAR, method VARCHAR, step VARCHAR);
 CREATE TABLE IF NOT EXISTS qc (
     capture_id VARCHAR, step VARCHAR, reason VARCHAR, message VARCHAR, severity VARCHAR,
-    run_id VARCHAR);
+    run_id VARCHAR, fix VARCHAR);
+ALTER TABLE qc ADD COLUMN IF NOT EXISTS fix VARCHAR;
 CREATE TABLE IF NOT EXISTS runs (
     run_id VARCHAR PRIMARY KEY, started_at TIMESTAMPTZ, finished_at TIMESTAMPTZ,
     status VARCHAR, phenofuse_version VARCHAR, config_path VARCHAR, config_hash VARCHAR,
@@ -188,7 +190,8 @@ class Store:
                 "organ, trait, value, unit, qc, method, step FROM traits_new"
             )
             con.execute(
-                "INSERT INTO qc SELECT capture_id, step, reason, message, severity, ? FROM qc_new",
+                "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+                "SELECT capture_id, step, reason, message, severity, ?, fix FROM qc_new",
                 [run_id],
             )
             con.execute("COMMIT")
@@ -203,9 +206,33 @@ class Store:
         """A manifest row that could not become a capture (no usable id or time)."""
         self.con.execute("DELETE FROM qc WHERE capture_id = ? AND step = 'manifest'", [capture_id])
         self.con.execute(
-            "INSERT INTO qc VALUES (?, 'manifest', ?, ?, 'error', ?)",
+            "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+            "VALUES (?, 'manifest', ?, ?, 'error', ?, '')",
             [capture_id, reason, message, run_id],
         )
+
+    def record_validation(self, problems, run_id: str) -> None:
+        """The campaign's validation problems (``step = 'validate'``, ``capture_id = ''``),
+        replacing those of earlier runs; ``reason`` is ``file[key or line]``."""
+        self.con.execute("DELETE FROM qc WHERE step = 'validate'")
+        rows = [
+            (
+                "",
+                "validate",
+                f"{p.file}[{p.where}]" if p.where else p.file,
+                p.message,
+                p.severity,
+                run_id,
+                getattr(p, "fix", ""),
+            )
+            for p in problems
+        ]
+        if rows:
+            self.con.executemany(
+                "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                rows,
+            )
 
     # ------------------------------------------------------------- exports
     def traits_frame(self) -> pd.DataFrame:

@@ -9,7 +9,6 @@ without recomputing anything finished.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -26,6 +25,8 @@ from phenofuse.capture import Capture
 from phenofuse.config import QcParams, RigConfig
 from phenofuse.io.images import InputError, read_pages, write_json, write_tiff
 from phenofuse.pipeline.framework import Step, StepContext, StepSkipped
+from phenofuse.pipeline.inputs import Inputs, digest, rig_layout
+from phenofuse.qc import Qc
 
 MARKERS = ".steps"
 
@@ -41,6 +42,7 @@ class Job:
     qc_params: QcParams
     only: frozenset[str] | None = None
     force: bool = False
+    keep_failures: bool = False
     manifest_qc: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
     context: dict[str, Any] = field(default_factory=dict)
     timezone: str = "UTC"
@@ -57,6 +59,7 @@ class StepRecord:
     duration_s: float = 0.0
     reason: str = ""
     message: str = ""
+    traceback: str = ""
 
 
 @dataclass
@@ -89,67 +92,35 @@ class CaptureResult:
         return [s.step for s in self.steps if s.status in ("ok", "failed") and not s.cached]
 
 
-_DIGESTS: dict[tuple[str, int, int], str] = {}
-
-
-def file_digest(path: Path) -> str:
-    """Content hash of a file (blake2b, 16 bytes), memoised on (path, size, mtime)."""
-    try:
-        st = path.stat()
-    except OSError:
-        return "missing"
-    memo = (str(path), st.st_size, st.st_mtime_ns)
-    if memo in _DIGESTS:
-        return _DIGESTS[memo]
-    h = hashlib.blake2b(digest_size=16)
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    _DIGESTS[memo] = h.hexdigest()
-    return _DIGESTS[memo]
-
-
-def step_key(
+def static_key(
     step: Step,
     capture: Capture,
-    sensors: tuple[str, ...],
     params: BaseModel | None,
     rig: RigConfig,
-    qc_params: QcParams,
     upstream_keys: dict[str, str],
     context: dict[str, Any] | None = None,
 ) -> str:
-    """Cache key: hash of the step's inputs, parameters, model file and code version."""
-    from phenofuse.params.ears import resolve_model_path
-
-    model = resolve_model_path(getattr(params, "model_path", None)) if params else None
-    payload = {
-        "step": step.name,
-        "version": step.version,
-        "phenofuse": phenofuse.__version__,
-        "params": params.model_dump(mode="json") if params is not None else None,
-        "qc": qc_params.model_dump(mode="json"),
-        "cameras": {s: rig.cameras[s].model_dump(mode="json") for s in sensors},
-        "inputs": {s: file_digest(capture.images[s]) for s in sensors},
-        "exposures": {s: capture.exposures.get(s) for s in sensors},
-        "time": capture.time.isoformat(),
-        "ils": file_digest(capture.ils_path) if capture.ils_path else None,
-        "model": file_digest(model) if model is not None else None,
-        "upstream": upstream_keys,
-        "context": {k: _jsonable((context or {}).get(k)) for k in step.context},
-    }
-    blob = json.dumps(payload, sort_keys=True, default=str).encode()
-    return hashlib.blake2b(blob, digest_size=16).hexdigest()
+    """The part of a step's cache key known before it runs (see
+    :mod:`phenofuse.pipeline.inputs`): step, versions, its section, the rig layout, the
+    capture's sensors, the declared context and the keys of the declared upstream steps."""
+    return digest(
+        {
+            "step": step.name,
+            "version": step.version,
+            "phenofuse": phenofuse.__version__,
+            "params": params,
+            "layout": rig_layout(rig),
+            "sensors": sorted(capture.sensors),
+            "kind": capture.kind,
+            "upstream": upstream_keys,
+            "context": {k: (context or {}).get(k) for k in step.context},
+        }
+    )
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, BaseModel):
-        return value.model_dump(mode="json")
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    return value
+def result_key(static: str, reads: dict[str, Any]) -> str:
+    """The key of a finished step: its static key and the fingerprints of what it read."""
+    return digest({"static": static, "reads": reads})
 
 
 def capture_dir(output_dir: Path, capture_id: str) -> Path:
@@ -170,6 +141,37 @@ def _lazy_raster(path: Path, pages: bool = False):
     return lambda: tifffile.imread(path)
 
 
+def _qc_row(step: str, q: dict) -> dict[str, str]:
+    return {
+        "step": step,
+        "reason": q["code"],
+        "message": q["message"],
+        "severity": q.get("severity", "warning"),
+        "fix": q.get("fix", ""),
+    }
+
+
+@dataclass
+class _Done:
+    """What a succeeded step left for the steps that declare it."""
+
+    key: str
+    products: dict[str, Any]
+    meta: dict
+
+
+def _reusable(marker: dict | None, static: str, inputs: Inputs, folder: Path, job: Job) -> bool:
+    """A finished step's marker still holds: same static key, every input it read unchanged,
+    its rasters present; a failure only with ``keep_failures``."""
+    if marker is None or marker.get("static") != static:
+        return False
+    if marker.get("status") == "failed" and not job.keep_failures:
+        return False
+    if not all((folder / f"{r}.tif").is_file() for r in marker.get("rasters", [])):
+        return False
+    return inputs.unchanged(marker.get("reads", {}))
+
+
 def process_capture(job: Job, capture: Capture) -> CaptureResult:
     """Run every applicable step of one capture (reusing finished ones).
 
@@ -181,65 +183,61 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
     records: list[StepRecord] = []
     traits: list[dict[str, Any]] = []
     qc_rows: list[dict[str, str]] = []
-    upstream: dict[str, Any] = {}
-    upstream_meta: dict[str, dict] = {}
-    done: dict[str, str] = {}  # step name -> key of a successful result
+    done: dict[str, _Done] = {}
     frame: dict | None = None
     step_meta: dict[str, dict] = {}
     manifest_qc = job.manifest_qc.get(capture.capture_id, [])
+    inputs = Inputs(capture, job.rig, job.qc_params, job.timezone)
 
     for step in job.steps:
-        sensors = step.resolve_sensors(capture, job.rig)
-        if sensors is None:
+        if step.resolve_sensors(capture, job.rig) is None:
             records.append(StepRecord(step.name, "not_applicable"))
             continue
         missing = [n for n in step.needs if n not in done]
         if missing:
-            reason = f"needs:{'+'.join(missing)}"
+            message = f"earlier step(s) {', '.join(missing)} did not succeed"
             records.append(
                 StepRecord(
-                    step.name,
-                    "skipped",
-                    reason=reason,
-                    message=f"earlier step(s) {', '.join(missing)} did not succeed",
+                    step.name, "skipped", reason=f"needs:{'+'.join(missing)}", message=message
                 )
             )
-            qc_rows.append(
-                {
-                    "step": step.name,
-                    "reason": reason,
-                    "message": records[-1].message,
-                    "severity": "warning",
-                }
-            )
+            qc_rows.append(_qc_row(step.name, {"code": records[-1].reason, "message": message}))
             continue
         params = job.params.get(step.section) if step.section else None
-        ups = {n: done[n] for n in step.needs + step.uses if n in done}
-        key = step_key(step, capture, sensors, params, job.rig, job.qc_params, ups, job.context)
+        declared = [n for n in step.needs + step.uses if n in done]
+        static = static_key(
+            step, capture, params, job.rig, {n: done[n].key for n in declared}, job.context
+        )
         marker_path = markers / f"{step.name}.json"
         marker = _read_marker(marker_path)
         selected = job.only is None or step.name in job.only
-        reuse = (
-            marker is not None
-            and marker.get("key") == key
-            and all((folder / f"{r}.tif").is_file() for r in marker.get("rasters", []))
-            and not (job.force and selected)
-        )
+        reuse = _reusable(marker, static, inputs, folder, job) and not (job.force and selected)
         if not reuse and not selected:
-            records.append(StepRecord(step.name, "not_selected", key))
+            records.append(StepRecord(step.name, "not_selected"))
             continue
         if not reuse:
-            marker = _run_step(step, capture, job, params, key, upstream, upstream_meta, folder)
+            ctx = StepContext(
+                capture,
+                job.rig,
+                params,
+                job.qc_params,
+                {r: v for n in declared for r, v in done[n].products.items()},
+                {n: done[n].meta for n in declared},
+                {k: job.context[k] for k in step.context if k in job.context},
+                job.timezone,
+            )
+            marker = _run_step(step, ctx, static, folder)
             write_json(marker_path, marker)
         records.append(
             StepRecord(
                 step.name,
                 marker["status"],
-                key,
+                marker["key"],
                 reuse,
                 marker.get("duration_s", 0.0),
                 marker.get("reason", ""),
                 marker.get("message", ""),
+                "" if reuse else marker.get("traceback", ""),
             )
         )
         step_meta[step.name] = {
@@ -247,50 +245,28 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
             "meta": marker.get("meta", {}),
             "qc": marker.get("qc", []),
         }
+        severity = "error" if marker["status"] == "failed" else None
         for q in marker.get("qc", []):
             qc_rows.append(
-                {
-                    "step": step.name,
-                    "reason": q[0],
-                    "message": q[1],
-                    "severity": "error" if marker["status"] == "failed" else "warning",
-                }
+                _qc_row(step.name, {**q, **({"severity": severity} if severity else {})})
             )
-        if marker["status"] in ("ok",):
-            done[step.name] = key
-            for r in marker.get("rasters", []):
-                upstream[r] = _lazy_raster(folder / f"{r}.tif", r in marker.get("pages", []))
-            upstream_meta[step.name] = marker.get("meta", {})
+        if marker["status"] == "ok":
+            pages = set(marker.get("pages", []))
+            done[step.name] = _Done(
+                marker["key"],
+                {
+                    r: _lazy_raster(folder / f"{r}.tif", r in pages)
+                    for r in marker.get("rasters", [])
+                },
+                marker.get("meta", {}),
+            )
             if marker.get("frame"):
                 frame = marker["frame"]
-            flags = ";".join(
-                sorted({q[0] for q in marker.get("qc", [])} | {r for r, _ in manifest_qc})
-            )
-            for t in marker.get("traits", []):
-                row = dict(t)
-                row["qc"] = ";".join(x for x in (row.get("qc", ""), flags) if x)
-                row["step"] = step.name
-                traits.append(row)
+            traits.extend(_trait_rows(step.name, marker, manifest_qc))
     for reason, message in manifest_qc:
-        qc_rows.append(
-            {"step": "manifest", "reason": reason, "message": message, "severity": "warning"}
-        )
+        qc_rows.append(_qc_row("manifest", {"code": reason, "message": message}))
 
-    if frame is not None:
-        write_json(folder / "frame.json", frame)
-    if (
-        any(not r.cached and r.status in ("ok", "failed", "skipped") for r in records)
-        or not (folder / "qc.json").exists()
-    ):
-        folder.mkdir(parents=True, exist_ok=True)
-        write_json(
-            folder / "qc.json",
-            {
-                "capture_id": capture.capture_id,
-                "steps": step_meta,
-                "qc": qc_rows,
-            },
-        )
+    _write_capture_files(folder, capture.capture_id, frame, records, step_meta, qc_rows)
     for row in traits:
         row.update(
             capture_id=capture.capture_id, plot_id=capture.plot_id, time=capture.time.isoformat()
@@ -309,91 +285,97 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
     )
 
 
-def _run_step(
-    step: Step,
-    capture: Capture,
-    job: Job,
-    params,
-    key: str,
-    upstream: dict,
-    upstream_meta: dict,
-    folder: Path,
-) -> dict:
-    """Run one step and write its rasters; return the marker content."""
-    t0 = time.perf_counter()
-    ctx = StepContext(
-        capture,
-        job.rig,
-        params,
-        job.qc_params,
-        dict(upstream),
-        dict(upstream_meta),
-        context=job.context,
-        timezone=job.timezone,
+def _write_capture_files(folder, capture_id, frame, records, step_meta, qc_rows) -> None:
+    """``frame.json`` and, when anything was computed (or it is missing), ``qc.json``."""
+    if frame is not None:
+        write_json(folder / "frame.json", frame)
+    computed = any(not r.cached and r.status in ("ok", "failed", "skipped") for r in records)
+    if computed or not (folder / "qc.json").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(
+            folder / "qc.json", {"capture_id": capture_id, "steps": step_meta, "qc": qc_rows}
+        )
+
+
+def _trait_rows(step: str, marker: dict, manifest_qc: list[tuple[str, str]]) -> list[dict]:
+    """A succeeded step's trait rows, flagged with its qc codes and the row's manifest ones."""
+    flags = ";".join(
+        sorted({q["code"] for q in marker.get("qc", [])} | {r for r, _ in manifest_qc})
     )
+    rows = []
+    for t in marker.get("traits", []):
+        row = dict(t)
+        row["qc"] = ";".join(x for x in (row.get("qc", ""), flags) if x)
+        row["step"] = step
+        rows.append(row)
+    return rows
+
+
+def _trait_dict(t) -> dict[str, Any]:
+    return {
+        "organ": t.organ,
+        "trait": t.trait,
+        "value": t.value,
+        "unit": t.unit,
+        "method": t.method,
+        "qc": t.qc,
+    }
+
+
+def _run_step(step: Step, ctx: StepContext, static: str, folder: Path) -> dict:
+    """Run one step and write its outputs; return the marker content (with what it read)."""
+    t0 = time.perf_counter()
     marker: dict[str, Any] = {
-        "key": key,
+        "static": static,
         "step": step.name,
         "version": step.version,
         "computed_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "rasters": [],
+        "traits": [],
     }
     try:
         out = step.func(ctx)
+        undeclared = step.undeclared_outputs(out)
+        if undeclared:
+            raise RuntimeError(
+                f"step {step.name!r} wrote {', '.join(undeclared)}, not in its declared "
+                f"outputs {', '.join(step.outputs) or '(none)'}: declare them in its Step"
+            )
     except StepSkipped as exc:
-        marker.update(
-            status="skipped",
-            reason=exc.reason,
-            message=exc.message,
-            qc=[[exc.reason, exc.message]],
-            rasters=[],
-            traits=[],
-        )
+        q = Qc(exc.reason, exc.message, "info", exc.fix)
+        marker.update(status="skipped", reason=exc.reason, message=exc.message, qc=[q.as_dict()])
     except InputError as exc:
-        marker.update(
-            status="failed",
-            reason=exc.reason,
-            message=exc.message,
-            qc=[[exc.reason, exc.message]],
-            rasters=[],
-            traits=[],
-        )
+        q = Qc(exc.reason, exc.message, "error", getattr(exc, "fix", ""))
+        qc = [w.as_dict() for w in ctx.qc if w.code != exc.reason] + [q.as_dict()]
+        marker.update(status="failed", reason=exc.reason, message=exc.message, qc=qc)
     except Exception as exc:  # a bug or an unforeseen input: flag the capture, go on
         reason = f"error:{step.name}"
         message = f"{type(exc).__name__}: {exc}"
+        q = Qc(reason, message, "error", "see run.log for the traceback; report it if a bug")
         marker.update(
             status="failed",
             reason=reason,
             message=message,
-            qc=[[reason, message]],
-            rasters=[],
-            traits=[],
-            traceback=traceback.format_exc(limit=8),
+            qc=[q.as_dict()],
+            traceback=traceback.format_exc(limit=12),
         )
     else:
         for name, data in out.rasters.items():
             write_tiff(folder / f"{name}.tif", data)
         for name, obj in out.files.items():
             write_json(folder / f"{name}.json", obj)
-        qc = [list(q) for q in (ctx.warnings + out.qc)]
+        qc = list(dict.fromkeys(ctx.qc + list(out.qc)))
         marker.update(
             status="ok",
             rasters=sorted(out.rasters),
             pages=sorted(k for k, v in out.rasters.items() if isinstance(v, list | tuple)),
-            traits=[
-                {
-                    "organ": t.organ,
-                    "trait": t.trait,
-                    "value": t.value,
-                    "unit": t.unit,
-                    "method": t.method,
-                    "qc": t.qc,
-                }
-                for t in out.traits
-            ],
-            qc=qc,
+            traits=[_trait_dict(t) for t in out.traits],
+            qc=[q.as_dict() for q in qc],
             meta=out.meta,
             frame=out.frame,
         )
+    marker["reads"] = ctx.reads
+    marker["key"] = result_key(static, ctx.reads)
     marker["duration_s"] = time.perf_counter() - t0
     marker["pid"] = os.getpid()
     return marker

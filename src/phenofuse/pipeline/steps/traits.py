@@ -1,0 +1,144 @@
+"""``traits``: per-organ BRF, vegetation indices, temperature and CWSI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from phenofuse.config import TraitParams
+from phenofuse.pipeline.framework import Step, StepContext, StepOutput, TraitValue, resolve_role
+from phenofuse.pipeline.steps._common import brf_stack
+from phenofuse.qc import Qc
+from phenofuse.traits import INDICES, compute_index, organ_median
+from phenofuse.traits import thermal as th
+from phenofuse.traits.fusion import fused_organ_inputs
+
+
+def _cwsi_traits(ctx: StepContext, temperature, sunny, brf_meta, p: TraitParams):
+    """CWSI of the sunny leaves (docs/methods/traits.md#cwsi): Jones (1999) wet/dry
+    references from the weather of the minutes before the capture."""
+    weather = ctx.context.get("weather")
+    tp = p.thermal
+    if not weather or np.count_nonzero(sunny) < p.min_organ_pixels:
+        return []
+    try:
+        t_leaf = th.sunny_leaf_temperature_c(temperature, sunny, tp)
+        mean = th.weather_window(pd.DataFrame(weather), ctx.capture.time, tp.window_min)
+        t_wet, t_dry = th.reference_temperatures(mean, brf_meta["sun_zenith_deg"], tp)
+    except th.ThermalInputError as exc:
+        ctx.warn(Qc(f"thermal_{exc.reason}", str(exc)))
+        return []
+    value = float(th.cwsi(t_leaf, t_wet, t_dry))
+    method = (
+        f"cwsi_jones1999(window={tp.window_min:g}min,absorbance={tp.leaf_absorbance:g},"
+        f"wind_factor={tp.wind_factor:g},leaf={tp.leaf_length_m:g}m,"
+        f"t_wet={t_wet:.2f},t_dry={t_dry:.2f})"
+    )
+    return [TraitValue("sunny_leaves", "cwsi", value, "1", method)]
+
+
+def _fused(ctx: StepContext, p: TraitParams, stack, masks):
+    """Stack and masks on the registration's fused products, with the method tag."""
+    fusion = ctx.upstream_meta.get("register", {}).get("fusion")
+    if not p.use_fused_products or not fusion or not ctx.has_product("fused_mask"):
+        return stack, masks, ""
+    fm = ctx.product("fused_mask").astype(bool)
+    if fm.shape != stack.shape[:2]:
+        return stack, masks, ""
+    window = int(fusion.get("window_px", 1))
+    stack, masks = fused_organ_inputs(stack, masks, fm, window, p.min_organ_pixels)
+    return stack, masks, f"[fused(erosion={fusion.get('erosion_px')}px,window={window}px)]"
+
+
+def _temperature(ctx: StepContext, shape) -> tuple[np.ndarray | None, str | None]:
+    thermal = resolve_role("thermal", ctx.rig)
+    if thermal is None or not ctx.has_product(f"aligned_{thermal}"):
+        return None, thermal
+    temperature = ctx.product(f"aligned_{thermal}")
+    return (temperature if temperature.shape == shape else None), thermal
+
+
+def _index_unavailable(idx, band_nm: list[float]) -> Qc:
+    need = ", ".join(f"{b:g}" for b in idx.bands_nm)
+    have = ", ".join(f"{b:g}" for b in band_nm) or "none"
+    return Qc(
+        f"index_unavailable:{idx.name}",
+        f"{idx.name} needs bands at {need} nm (within 15 nm); this capture's BRF bands are "
+        f"{have} nm: no {idx.name}",
+        fix=f"remove {idx.name} from [traits] indices, or add a camera of the missing band",
+    )
+
+
+def traits_step(ctx: StepContext) -> StepOutput:
+    """Per-organ BRF medians, vegetation indices and temperature (docs/methods/traits.md)."""
+    p: TraitParams = ctx.params  # type: ignore[assignment]
+    out = StepOutput()
+    labels = ctx.product("labels")
+    meta = ctx.upstream_meta["brf"]
+    stack = brf_stack(ctx)
+    masks = {
+        "image": np.ones(labels.shape, bool),
+        "plant": labels > 0,
+        "leaves": labels == 1,
+        "ears": labels == 2,
+    }
+    if ctx.has_product("sunlit"):
+        sunlit = ctx.product("sunlit").astype(bool)
+        masks["sunny_leaves"] = sunlit & (labels == 1)
+        masks["shady_leaves"] = ~sunlit & (labels == 1)
+    band_nm = list(meta["band_nm"])
+    organ_stack, masks, fused_tag = _fused(ctx, p, stack, masks)
+    temperature, thermal = _temperature(ctx, labels.shape)
+    if temperature is not None and "sunny_leaves" in masks:
+        out.traits.extend(_cwsi_traits(ctx, temperature, masks["sunny_leaves"], meta, p))
+    for organ, m in masks.items():
+        if organ != "image" and np.count_nonzero(m) < p.min_organ_pixels:
+            continue
+        if temperature is not None and organ != "image":
+            out.traits.append(
+                TraitValue(
+                    organ,
+                    "temperature",
+                    organ_median(temperature, m),
+                    "°C",
+                    f"median_registered_{thermal}_over_organ_mask",
+                )
+            )
+        if organ != "image":  # image-level BRF comes from the brf step
+            for i, nm in enumerate(band_nm):
+                out.traits.append(
+                    TraitValue(
+                        organ,
+                        f"brf_{nm:g}",
+                        organ_median(organ_stack[..., i], m),
+                        "1",
+                        f"median_brf_over_organ_mask{fused_tag}",
+                    )
+                )
+        for name in p.indices:
+            idx = INDICES[name]
+            # the image-level index uses the bands as they are (all pixels, no fusion)
+            values = compute_index(idx, stack if organ == "image" else organ_stack, band_nm)
+            if values is None:
+                if organ == "image":
+                    out.qc.append(_index_unavailable(idx, band_nm))
+                continue
+            tag = "" if organ == "image" else fused_tag
+            out.traits.append(
+                TraitValue(organ, name, organ_median(values, m), "1", f"median({idx.formula}){tag}")
+            )
+    return out
+
+
+STEP = Step(
+    name="traits",
+    func=traits_step,
+    sensors=(("master",),),
+    needs=("brf", "organs"),
+    uses=("register",),
+    section="traits",
+    context=("weather",),
+    version="2",
+    description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ "
+    "(on the registration's fused products)",
+)
