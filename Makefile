@@ -10,7 +10,7 @@ DEMO_DIR ?= demo
 
 help: ## Show this help
 	@grep -hE '^[a-z][a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | \
-	  awk 'BEGIN {FS = ":.*## "}; {printf "  make %-8s %s\n", $$1, $$2}'
+	  awk 'BEGIN {FS = ":.*## "}; {printf "  make %-9s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,8 +30,11 @@ browser: ## Install Debian's headless Chromium + ChromeDriver (report tests) if 
 demo: setup ## Make a small example campaign, run the pipeline on it, say where results are
 	$(BIN)/python -m phenofuse.demo $(DEMO_DIR)
 
-test: setup browser ## Run the test suite
+test: setup browser ## Run the whole test suite, slow tests included (10-20 min on 2 cores)
 	$(BIN)/python -m pytest
+
+test-fast: setup ## Run the tests not marked slow (< 2 min: no full-resolution render, no browser)
+	$(BIN)/python -m pytest -m "not slow"
 
 bench: setup ## Run the benchmarks (speed ratios measured in one run)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
@@ -43,4 +46,4 @@ lint: setup ## Lint and check formatting with ruff
 clean: ## Remove the virtual environment, caches and demo output
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache
 
-.PHONY: help setup browser demo test bench lint clean
+.PHONY: help setup browser demo test test-fast bench lint clean

@@ -1,21 +1,114 @@
-"""Shared test fixtures."""
+"""Shared test fixtures, and the one place that finds the real public test data.
+
+The data sets listed in ``tests/data/registry.toml`` live in ``$PHENOFUSE_TEST_DATA`` when
+that variable is set, else in ``../shared/data`` beside the clone (CI lays them there). A
+test that needs them asks for the ``shared_data`` fixture (directly or through another
+fixture). Without the data, each such test fails with :data:`MISSING_DATA_MESSAGE` and sets
+up none of its fixtures; every other test runs as usual.
+"""
 
 from __future__ import annotations
 
+import os
+import tomllib
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+#: Environment variable naming the test-data folder; when set, it replaces the default.
+DATA_ENV = "PHENOFUSE_TEST_DATA"
 #: ``../shared/data`` beside the clone (CI lays it there too).
 SHARED_DATA = REPO.parent / "shared" / "data"
+#: The data files the tests read: per data set, its source, licence and files (path relative
+#: to the data folder, size, SHA-256). tests/test_data_registry.py checks the copy against it.
+REGISTRY_FILE = Path(__file__).parent / "data" / "registry.toml"
+REGISTRY: dict[str, dict] = tomllib.loads(REGISTRY_FILE.read_text(encoding="utf-8"))["datasets"]
+
+
+def resolve_test_data() -> tuple[Path | None, str]:
+    """Find the test-data folder: ``$PHENOFUSE_TEST_DATA`` if set (no fall-back), else
+    ``../shared/data`` beside the clone.
+
+    Returns
+    -------
+    (Path or None, str)
+        The folder, or None when it is missing or lacks a data set of the registry (an
+        empty folder counts as not found); and a line saying where it was looked for.
+    """
+    env = os.environ.get(DATA_ENV, "")
+    root = Path(env).expanduser() if env else SHARED_DATA
+    where = f"{DATA_ENV}={env}" if env else f"{root} ({DATA_ENV} unset)"
+    if not root.is_dir():
+        return None, f"{where}: no such folder"
+    lacking = sorted(name for name in REGISTRY if not (root / name).is_dir())
+    if len(lacking) == len(REGISTRY):
+        return None, f"{where}: holds none of the data sets"
+    if lacking:
+        return None, f"{where}: lacks {', '.join(f'{n}/' for n in lacking)}"
+    return root, where
+
+
+TEST_DATA, TEST_DATA_WHERE = resolve_test_data()
+MISSING_DATA_MESSAGE = (
+    f"test data not found: {TEST_DATA_WHERE}. Put the data sets of tests/data/registry.toml "
+    f"({', '.join(f'{n}/' for n in sorted(REGISTRY))}) in ../shared/data beside the clone "
+    f"({SHARED_DATA}), or set {DATA_ENV} to the folder that holds them."
+)
+
+
+def pytest_report_header(config):
+    return f"test data: {TEST_DATA_WHERE}" + ("" if TEST_DATA else " -> NOT FOUND")
+
+
+class MissingTestData(pytest.Item):
+    """Stands in for a test that needs the shared data when they are not found: it fails
+    with :data:`MISSING_DATA_MESSAGE` and sets up none of the test's fixtures (a fixture that
+    failed would make the test an error, and a module fixture would fail once per test)."""
+
+    def __init__(self, *, original: pytest.Item, **kwargs):
+        super().__init__(**kwargs)
+        self.original = original
+        self.own_markers.extend(original.own_markers)
+        self.keywords.update(original.keywords)
+
+    def runtest(self):
+        pytest.fail(MISSING_DATA_MESSAGE, pytrace=False)
+
+    def reportinfo(self):
+        return self.original.reportinfo()
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k deselection
+def pytest_collection_modifyitems(session, config, items):
+    if TEST_DATA is not None:
+        return
+    for i, item in enumerate(items):
+        if "shared_data" in getattr(item, "fixturenames", ()):
+            items[i] = MissingTestData.from_parent(item.parent, name=item.name, original=item)
+
+
+def pytest_generate_tests(metafunc):
+    if "registered_file" in metafunc.fixturenames:
+        files = [f for ds in REGISTRY.values() for f in ds["files"]]
+        metafunc.parametrize("registered_file", files, ids=[f["path"] for f in files])
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """Folder of the real public data sets (read only)."""
-    if not SHARED_DATA.is_dir():
-        raise FileNotFoundError(
-            f"{SHARED_DATA} not found: the tests expect ../shared/data beside the clone"
-        )
-    return SHARED_DATA
+    """Folder of the real public data sets (read only), found by :func:`resolve_test_data`."""
+    if TEST_DATA is None:  # only reached through request.getfixturevalue
+        pytest.fail(MISSING_DATA_MESSAGE, pytrace=False)
+    return TEST_DATA
+
+
+@pytest.fixture(scope="session")
+def data_registry() -> dict[str, dict]:
+    """``tests/data/registry.toml``: data-set name -> source, licence, used_by, files."""
+    return REGISTRY
+
+
+@pytest.fixture(scope="session")
+def data_resolver():
+    """:func:`resolve_test_data` (for its own tests)."""
+    return resolve_test_data

@@ -59,7 +59,8 @@ def test_minimal_campaign_loads(tmp_path):
     cfg = CampaignConfig.load(p)
     assert cfg.site.timezone == "Europe/Brussels"
     assert cfg.output_dir == tmp_path / "results"
-    assert cfg.plant.nir_search_range == [20.0, 60.0]  # SPEC §4 default
+    # thesis Ch. VI §4.5 default (docs/methods/organs.md#plant-mask)
+    assert cfg.plant.nir_search_range == [20.0, 60.0]
 
 
 def test_minimal_rig_needs_its_stereo_cameras(tmp_path):

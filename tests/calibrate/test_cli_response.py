@@ -20,6 +20,9 @@ from typer.testing import CliRunner
 from phenofuse.calibrate.cli_response import response
 from phenofuse.simulate import simulate_campaign
 
+# every test here uses preset, a simulated calibration campaign (25 s on 2 shared cores)
+pytestmark = pytest.mark.slow
+
 MS = ("ms490", "ms550", "ms680", "ms720", "ms800", "ms900")
 
 

@@ -31,6 +31,9 @@ from phenofuse.calibrate.cli_stereo import (
 )
 from phenofuse.config import RigConfig
 
+# every test here uses calib_set, a simulated calibration campaign (54 s on 2 shared cores)
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 
 
@@ -78,11 +81,11 @@ def test_stereo_command_recovers_focal_and_baseline(calib_set, tmp_path):
     RigConfig.model_validate(after)
     for name in ("rgb_left", "rgb_right"):
         cam, true = after["cameras"][name], truth["cameras"][name]
-        # SPEC: focal within 0.5 % (measured fx +0.19 % / +0.21 % on this set)
+        # bar: focal within 0.5 % (measured fx +0.19 % / +0.21 % on this set)
         assert cam["fx"] == pytest.approx(true["fx"], rel=0.005)
         assert cam["fy"] == pytest.approx(true["fy"], rel=0.005)
     base = np.subtract(after["cameras"]["rgb_right"]["position_mm"], [-25.0, 70.0, 0.0])
-    # SPEC: baseline within 1 mm (measured 50.09 mm for 50 mm)
+    # bar: baseline within 1 mm (measured 50.09 mm for 50 mm)
     assert np.linalg.norm(base) == pytest.approx(50.0, abs=1.0)
     assert (
         after["cameras"]["rgb_left"]["position_mm"] == truth["cameras"]["rgb_left"]["position_mm"]
@@ -102,7 +105,7 @@ def test_intrinsics_command_dry_run_and_write(calib_set, tmp_path):
     print(res.output)
     assert res.exit_code == 0, res.output
     cam = tomllib.loads(rig.read_text())["cameras"]["rgb_right"]
-    # SPEC: focal within 0.5 % for one camera alone (measured +0.30 % on this set, the
+    # bar: focal within 0.5 % for one camera alone (measured +0.30 % on this set, the
     # pair's images rendered with one ray per pixel; 0.00 % with the preset's 2 x 2 area
     # sampling)
     assert cam["fx"] == pytest.approx(truth["cameras"]["rgb_right"]["fx"], rel=0.005)
@@ -132,7 +135,8 @@ def test_single_camera_focal_within_half_percent(calib_set, tmp_path, camera, sq
     # the second pass is reported (ms800: one view of 18 dropped on this set)
     assert all(n in " ".join(run.notes) for n in res.dropped)
     assert bool(run.notes) == bool(res.dropped)
-    # SPEC / issue #4: focal within 0.5 % of the simulator's intrinsics
+    # bar (docs/methods/calibration.md#accuracy-bars, issue #4): focal within 0.5 % of the
+    # simulator's intrinsics
     assert res.K[0, 0] == pytest.approx(true["fx"], rel=0.005)
     assert res.K[1, 1] == pytest.approx(true["fy"], rel=0.005)
     # principal point: measured within 1.1 px (ms800: 0.3 px of 320 x 256)

@@ -1,4 +1,5 @@
-"""Calibration recovers known cameras from rendered target images (SPEC §1)."""
+"""Calibration recovers known cameras from rendered target images
+(docs/methods/calibration.md#accuracy-bars)."""
 
 from __future__ import annotations
 
@@ -66,6 +67,7 @@ def _camera(name, width, height, f, dist, R=None, C=None):
     )
 
 
+@pytest.mark.slow
 def test_chessboard_intrinsics_recovered_and_bad_image_rejected():
     cam = _camera("ms800", 1280, 1024, 1818.0, (-0.12, 0.08, 0.0005, -0.0003, 0))
     board = ChessboardTarget(10, 7, 24.0)
@@ -84,7 +86,7 @@ def test_chessboard_intrinsics_recovered_and_bad_image_rejected():
     print(res.K, res.dist, res.rms_px, res.per_image_error_px)
     assert res.rejected == ["blank.tif"]
     assert len(res.used) == len(POSES)
-    assert res.K[0, 0] == pytest.approx(cam.K[0, 0], rel=0.005)  # SPEC: focal within 0.5 %
+    assert res.K[0, 0] == pytest.approx(cam.K[0, 0], rel=0.005)  # bar: focal within 0.5 %
     assert res.K[1, 1] == pytest.approx(cam.K[1, 1], rel=0.005)
     assert res.K[0, 2] == pytest.approx(cam.K[0, 2], abs=3.0)
     assert res.K[1, 2] == pytest.approx(cam.K[1, 2], abs=3.0)
@@ -120,6 +122,7 @@ def test_disk_target_intrinsics_of_thermal_camera():
     assert res.mean_error_px < 0.3  # thesis thermal calibration: 0.24 px
 
 
+@pytest.mark.slow
 def test_stereo_calibration_recovers_focal_and_baseline():
     f = 1280 / 2 / np.tan(np.radians(44.3 / 2))  # thesis pair after 2 x 2 binning
     left = _camera("rgb_left", 1280, 1024, f, (-0.05, 0.02, 0, 0, 0), C=(-0.025, 0, 0))
@@ -151,7 +154,7 @@ def test_stereo_calibration_recovers_focal_and_baseline():
     R_true, T_true = relative_pose(left, right)
     print(res.baseline_m, res.T, res.rms_px, res.mean_error_px, res.rejected)
     assert res.rejected == ["right_covered"]
-    assert res.baseline_m == pytest.approx(np.linalg.norm(T_true), abs=0.001)  # SPEC: 1 mm
+    assert res.baseline_m == pytest.approx(np.linalg.norm(T_true), abs=0.001)  # bar: 1 mm
     assert res.left.K[0, 0] == pytest.approx(left.K[0, 0], rel=0.005)
     assert res.right.K[0, 0] == pytest.approx(right.K[0, 0], rel=0.005)
     angle = np.degrees(np.arccos(np.clip((np.trace(res.R @ R_true.T) - 1) / 2, -1, 1)))

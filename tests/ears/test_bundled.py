@@ -58,6 +58,7 @@ def test_bundled_model_ships_and_is_small(detector):
     assert detector.session.get_modelmeta().custom_metadata_map["version"] == "5"
 
 
+@pytest.mark.slow
 def test_simulated_boxes_and_counts(simulated):
     flowering, filling = simulated["images"]
     assert simulated["overall"]["f1"] >= 0.76, simulated["images"]  # measured 0.793 (v4 0.768)
@@ -67,6 +68,7 @@ def test_simulated_boxes_and_counts(simulated):
     assert abs(filling["count_error"]) <= 0.26  # measured -21 % (v4 -24 %)
 
 
+@pytest.mark.slow
 def test_simulated_masks_and_density(simulated):
     assert simulated["overall"]["mask_f1"] >= 0.71  # measured 0.75 (v4, Otsu on L: 0.47)
     for r in simulated["images"]:
@@ -74,6 +76,7 @@ def test_simulated_masks_and_density(simulated):
         assert abs(r["density_error"]) <= 0.33, r  # measured -18 % / -28 %
 
 
+@pytest.mark.slow
 def test_vegetative_canopy_has_no_ears(detector):
     cond = [{"stage_bbch": 32.0, "cloudiness": 0.0, "awns": False, "seed": 9200}]
     (im,) = simulated_ear_images(cond, resolution_scale=1.0)

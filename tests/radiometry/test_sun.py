@@ -12,7 +12,7 @@ import pytest
 from phenofuse.io.spectra import Spectrum
 from phenofuse.radiometry import RadiometryParams, cloudiness_index, sky_conditions, sun_position
 
-# Gembloux (the thesis' trials, DESIGN.md campaign example).
+# Gembloux (the thesis' trials; the campaign.toml example of docs/data-format.md).
 LAT, LON, ELEV = 50.551, 4.746, 160.0
 BRUSSELS = ZoneInfo("Europe/Brussels")
 

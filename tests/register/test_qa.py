@@ -172,6 +172,7 @@ def test_thermal_never_gets_a_bspline():
         RegistrationParams(strategy="fast", strategies={})
 
 
+@pytest.mark.slow
 def test_accurate_bspline_on_synthetic(capture):
     """DDTM + B-spline (coarse) on 900 nm beats DDTM; thermal is forced to a global method."""
     d = canopy_distance(capture.depth)
@@ -224,6 +225,7 @@ def test_accurate_bspline_on_synthetic(capture):
     assert fine.attempts[0].reason.startswith("skipped: fine B-spline is mono-modal")
 
 
+@pytest.mark.slow
 def test_bspline_working_resolution(capture):
     """Elastix at half size (upsampled field) keeps most of the full-size B-spline's gain."""
     from phenofuse.register.bspline import working_factor

@@ -75,6 +75,7 @@ def test_micasense_ecc_improves_mi(mica, band):
     assert offset < 30.0, offset  # and did not run away
 
 
+@pytest.mark.slow
 def test_micasense_bspline_improves_mi(mica):
     master, slave = mica[4], mica[2]
     start = np.eye(3)
@@ -98,6 +99,7 @@ def plantcv(shared_data):
     return nir.astype(np.float32), cv2.cvtColor(vis, cv2.COLOR_BGR2RGB).astype(np.float32), start
 
 
+@pytest.mark.slow
 def test_plantcv_vis_nir_ecc_and_bspline(plantcv):
     nir, vis, start = plantcv
     mi0 = mutual_information(nir, Transform.homography(start, nir.shape).warp(vis))

@@ -15,6 +15,9 @@ from phenofuse.register.qa import control_point_error_mm, correspondence_control
 from phenofuse.segment.plant import nir_plant_mask
 from phenofuse.simulate import simulate_capture
 
+# every test here uses sim or renders its own quarter-size capture of all sensors (10-14 s)
+pytestmark = pytest.mark.slow
+
 MONO = ["ms490", "ms550", "ms680", "ms720", "ms900"]
 
 

@@ -275,6 +275,7 @@ def test_fusion_products(depth_result):
         assert img.shape[:2] == f.plant_mask.shape
         assert np.all(np.isfinite(img[f.plant_mask])), name
         assert np.all(np.isnan(img[~f.plant_mask])), name
-    # 900 vs 800 nm plant masks after the depth warp (SPEC §4 indicator; thesis B-spline 7 %)
+    # 900 vs 800 nm plant masks after the depth warp (plant-mask error,
+    # docs/methods/registration.md#plant-mask-error; thesis B-spline 7 %)
     pme = depth_result.slaves["ms900"].plant_mask_error_pct
     assert pme is not None and pme < 5.0

@@ -18,6 +18,9 @@ import pytest
 from phenofuse.config import CampaignConfig
 from phenofuse.report import build_report
 
+# every test here needs campaign_run (a pipeline run) and starts Chromium
+pytestmark = pytest.mark.slow
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 WIDTH = 1280  # the width the report must read well at (px)

@@ -31,6 +31,7 @@ def _digest(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_build_replaces_the_folder_atomically_and_never_writes_the_store(
     campaign_run, results_copy, monkeypatch
 ):
@@ -58,6 +59,7 @@ def test_build_replaces_the_folder_atomically_and_never_writes_the_store(
     assert [p.name for p in results_copy.iterdir() if p.name.startswith(".report")] == []
 
 
+@pytest.mark.slow
 def test_load_report_data_reads_the_store(campaign_run):
     data = load_report_data(campaign_run.parent / "results", campaign_run)
     assert data.campaign == "tiny" and data.timezone == "Europe/Brussels"
@@ -90,6 +92,7 @@ def test_capture_rasters_picks_800nm_and_skips_corrupt_files(tmp_path):
     assert empty.brf is None and empty.labels is None and empty.height is None
 
 
+@pytest.mark.slow
 def test_report_command(campaign_run, tmp_path):
     app = typer.Typer()
     app.command()(report)

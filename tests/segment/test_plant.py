@@ -72,6 +72,7 @@ def sim_rgb():
     return out
 
 
+@pytest.mark.slow
 def test_rgb_mask_on_relative_reflectance_before_and_after_heading(sim_rgb):
     """The thesis' ExR < 0.05 holds on relative reflectance: with the camera's channel gains
     it finds the plants at both stages (measured IoU 0.97 / 0.95, quarter size). On raw

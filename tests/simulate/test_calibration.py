@@ -28,6 +28,7 @@ def calib(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_chessboard_corners_at_truth(calib):
     idx = pd.read_csv(calib / "calibration" / "index.csv")
     truth = json.loads((calib / "truth" / "calibration.json").read_text())
@@ -52,11 +53,13 @@ def test_chessboard_corners_at_truth(calib):
     assert found >= 4
 
 
+@pytest.mark.slow
 def test_disks_warm_in_thermal(calib):
     img = tifffile.imread(calib / "calibration" / "disks" / "d1.00_thermal.tif")
     assert img.max() > 35 and np.percentile(img, 50) < 25  # 45 °C disks, cold plate / soil
 
 
+@pytest.mark.slow
 def test_response_series_scales_with_exposure(calib):
     caps = pd.read_csv(calib / "captures.csv", keep_default_na=False)
     assert (caps["kind"] == "panel").all() and len(caps) == 4

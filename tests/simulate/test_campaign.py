@@ -27,6 +27,7 @@ def campaign(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_contract_files_load(campaign):
     cfg = CampaignConfig.load(campaign)
     rig = RigConfig.load(cfg.resolve(cfg.paths.rig))
@@ -93,6 +94,7 @@ def test_contract_files_load(campaign):
     } <= set(refs["variable"])
 
 
+@pytest.mark.slow
 def test_truth_files(campaign):
     root = campaign.parent
     caps = pd.read_csv(root / "captures.csv", keep_default_na=False)
@@ -112,6 +114,7 @@ def test_truth_files(campaign):
     assert len(table) == len(caps)
 
 
+@pytest.mark.slow
 def test_panel_correction_recovers_ils_miscalibration(campaign):
     """BRF computed as the BRF stage will (DN / c1 -> Hlens, recorded ILS band integral)
     differs from the truth reflectance on the panel by exactly the date's ILS factor."""

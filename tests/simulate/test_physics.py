@@ -30,6 +30,7 @@ def heading_capture():
     )
 
 
+@pytest.mark.slow
 def test_stereo_disparity_matches_depth(heading_capture):
     """A left pixel at truth depth z reappears in the right image at x - b f / z, with the
     right camera's own ray-cast depth equal to z and the same noise-free DN."""
@@ -60,6 +61,7 @@ def test_stereo_disparity_matches_depth(heading_capture):
     assert np.median(rel) < 0.02
 
 
+@pytest.mark.slow
 def test_dn_follows_radiometric_convention(heading_capture):
     """DN = c1 * rho_eff * E_band * t / pi within shot + read + quantisation noise."""
     cap = heading_capture
@@ -159,6 +161,7 @@ def test_shadows_where_sun_ray_is_blocked():
     assert np.median(refl[inside]) < 0.5 * np.median(refl[~inside])
 
 
+@pytest.mark.slow
 def test_seeds_are_deterministic():
     """Same seed -> identical images and truth; another seed -> another canopy."""
     kw = dict(
@@ -173,6 +176,7 @@ def test_seeds_are_deterministic():
     assert not np.array_equal(a.renders["ms800"].labels, c.renders["ms800"].labels)
 
 
+@pytest.mark.slow
 def test_thermal_sunlit_leaves_warmer(heading_capture):
     """Sunlit leaves are warmer than shaded leaves; the thermal image is °C float32."""
     r = heading_capture.renders["thermal"]
@@ -186,6 +190,7 @@ def test_thermal_sunlit_leaves_warmer(heading_capture):
     assert np.median(np.abs(img[leaf] - r.temperature[leaf])) < 0.3
 
 
+@pytest.mark.slow
 def test_red_edge_follows_chlorophyll():
     """More nitrogen -> more chlorophyll -> lower leaf BRF at 720 nm (PROSPECT red edge)."""
     kw = dict(

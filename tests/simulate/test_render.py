@@ -40,6 +40,7 @@ def test_camera_rays_match_pinhole_model():
         assert np.abs(fast - ref).max() < 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("when", ["2021-06-10 12:30", "2021-04-02 09:15"])
 def test_culled_scene_gives_the_same_hits_and_shadows(canopy, when):
     """The swept-frustum subset of the faces answers the thermal camera's first hits and
@@ -68,6 +69,7 @@ def test_culled_scene_gives_the_same_hits_and_shadows(canopy, when):
     assert np.array_equal(shade_full, shade_cut)
 
 
+@pytest.mark.slow
 def test_thread_count_does_not_change_the_capture(monkeypatch):
     """Same seed -> identical images and truth whether the capture runs on 1 or 3 threads
     (every camera draws its noise from its own generator)."""
@@ -117,6 +119,7 @@ def test_leaf_texture_is_fixed_to_the_tissue(canopy):
     np.testing.assert_array_equal(flat.leaf_texture(leaf, uv), 1.0)
 
 
+@pytest.mark.slow
 def test_awns_are_ear_tissue_but_not_the_ear_instance():
     """Awned ears: awn pixels are labelled ear (organ 3) but carry no ear_id, so boxes,
     masks and ear-top heights describe the spike, as wheat-head labels (GWHD) do."""

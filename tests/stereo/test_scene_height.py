@@ -2,7 +2,8 @@
 
 Ground truth comes from the renderer's ray-plane intersections (``thesis_scene`` fixture):
 2560 x 2048 px, HFOV 44.3°, baseline 50 mm, 12-bit, a slightly misaligned right camera with
-lens distortion, matched after 2 x 2 binning (SPEC §2).
+lens distortion, matched after 2 x 2 binning (docs/methods/stereo.md#binning; the bars:
+docs/methods/stereo.md#accuracy-bars).
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from phenofuse.stereo.depth import left_points
 from phenofuse.stereo.descriptors import leaf_angles
 from phenofuse.stereo.measure import stereo_capture
 from phenofuse.stereo.rectify import rectify_pair
+
+# every test here uses the 2560 x 2048 thesis_scene render (tests/stereo/conftest.py)
+pytestmark = pytest.mark.slow
 
 PLANT_LABELS = [syn.BOX_LOW, syn.BOX_HIGH, syn.SLOPE_30, syn.SLOPE_45]
 
@@ -54,8 +58,8 @@ def test_height_accuracy_with_yun_filling(yun_result, thesis_scene):
     )
     assert r.height.dtype == np.float32 and r.height.shape == thesis_scene["labels"].shape
     assert matched >= 0.95
-    assert np.median(err) <= 0.01  # SPEC: <= 1 cm at 1.6 m (measured ~0.4 mm)
-    assert np.percentile(err, 95) <= 0.02  # SPEC: p95 within 2 cm (measured ~3 mm)
+    assert np.median(err) <= 0.01  # bar: <= 1 cm at 1.6 m (measured ~0.4 mm)
+    assert np.percentile(err, 95) <= 0.02  # bar: p95 within 2 cm (measured ~3 mm)
     assert r.traits["plausible_height_pct"][0] >= 90.0
     assert r.ground_method == "config" and r.ground_distance_m == pytest.approx(1.6)
     # The highest box top is 0.50 m: it holds more than 5 % of the plant pixels.
@@ -74,7 +78,7 @@ def test_slope_of_slanted_planes(yun_result, thesis_scene):
     for label, slope in syn.DEMO_SLOPES.items():
         a = leaf_angles(pts, labels == label, 31, 0.6, 4, max_residual_m=0.002)
         print(f"label {label}: true {slope}°, fitted mean {a.mean_deg:.2f}°")
-        assert abs(a.mean_deg - slope) <= 5.0  # SPEC bound (measured within 2.5°)
+        assert abs(a.mean_deg - slope) <= 5.0  # bar (measured within 2.5°)
         assert a.fractions.sum() == pytest.approx(1.0)
 
 

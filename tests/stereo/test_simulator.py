@@ -30,6 +30,9 @@ from phenofuse.params.stereo import StereoParams
 from phenofuse.stereo.descriptors import leaf_angles
 from phenofuse.stereo.measure import stereo_capture
 
+# every test here stereo-matches a full-resolution (2560 x 2048) simulated capture
+pytestmark = pytest.mark.slow
+
 SEED, BBCH, SCALE = 0, 32.0, 1.0
 PLANT, LEAF, DAMAGED = (1, 2, 3, 4), 2, 4
 

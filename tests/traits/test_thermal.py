@@ -1,4 +1,5 @@
-"""Sunny-leaf temperature and CWSI (SPEC §6): energy balance, window, targets, simulator."""
+"""Sunny-leaf temperature and CWSI (docs/methods/traits.md#cwsi): energy balance, window,
+targets, simulator."""
 
 from __future__ import annotations
 
@@ -172,6 +173,7 @@ def test_reference_targets_and_sunny_leaves():
     assert err.value.reason == "shape_mismatch"
 
 
+@pytest.mark.slow
 def test_cwsi_of_simulated_sunlit_leaves_follows_water_stress():
     from phenofuse.simulate import simulate_capture
     from phenofuse.simulate.light import WAVELENGTHS
