@@ -339,6 +339,10 @@ class Step:
         Bump when the algorithm changes: part of the cache key.
     description : str
         One line for ``phenofuse steps``.
+    traits : tuple of str
+        The traits it makes (names of the vocabulary, ``brf_<nm>`` style for families): a
+        capture it cannot run on gets a ``not_applicable:<step>`` qc record naming them and
+        the missing input.
     """
 
     name: str
@@ -352,6 +356,7 @@ class Step:
     context: tuple[str, ...] = ()
     version: str = "1"
     description: str = ""
+    traits: tuple[str, ...] = ()
 
     def undeclared_outputs(self, out: StepOutput) -> list[str]:
         """Rasters (``name``) and files (``name.json``) of ``out`` that ``outputs`` does not
@@ -371,6 +376,36 @@ class Step:
             if all(n is not None and capture.has(n) for n in names):
                 return names
         return None
+
+
+#: How each sensor role is named in a message.
+ROLE_NAMES = {
+    "master": "the master camera",
+    "rgb": "an RGB camera",
+    "stereo_left": "the stereo pair ([stereo] of rig.toml)",
+    "stereo_right": "the stereo pair ([stereo] of rig.toml)",
+    "thermal": "a thermal camera",
+}
+
+
+def missing_inputs(step: Step, capture: Capture, rig: RigConfig) -> str:
+    """Why ``step`` cannot run on ``capture``: for each alternative of sensor roles, the role
+    the rig lacks or the sensor whose image the capture lacks (one sentence)."""
+    reasons = []
+    for alternative in step.sensors:
+        parts = []
+        for role in alternative:
+            name = resolve_role(role, rig)
+            if name is None:
+                what = ROLE_NAMES.get(role, role).removeprefix("the ").removeprefix("a ")
+                what = what.removeprefix("an ")
+                parts.append(f"the rig has no {what}")
+            elif not capture.has(name):
+                parts.append(f"this capture has no {name} image")
+        if parts:
+            needed = " + ".join(dict.fromkeys(ROLE_NAMES.get(r, r) for r in alternative))
+            reasons.append(f"{needed} ({'; '.join(dict.fromkeys(parts))})")
+    return " or ".join(reasons)
 
 
 def _output_pattern(declared: str) -> re.Pattern:

@@ -24,7 +24,7 @@ import phenofuse
 from phenofuse.capture import Capture
 from phenofuse.config import QcParams, RigConfig
 from phenofuse.io.images import InputError, read_pages, write_json, write_tiff
-from phenofuse.pipeline.framework import Step, StepContext, StepSkipped
+from phenofuse.pipeline.framework import Step, StepContext, StepSkipped, missing_inputs
 from phenofuse.pipeline.inputs import Inputs, digest, rig_layout
 from phenofuse.qc import Qc
 
@@ -151,6 +151,18 @@ def _qc_row(step: str, q: dict) -> dict[str, str]:
     }
 
 
+def _not_applicable(step: Step, capture: Capture, rig: RigConfig) -> dict:
+    """The qc record of a step that cannot run on a capture: which traits are missing and
+    which input they need."""
+    traits = ", ".join(step.traits)
+    return Qc(
+        f"not_applicable:{step.name}",
+        f"no {traits}: the {step.name} step needs {missing_inputs(step, capture, rig)}",
+        "info",
+        "add the sensor to rig.toml and its images to captures.csv to get these traits",
+    ).as_dict()
+
+
 @dataclass
 class _Done:
     """What a succeeded step left for the steps that declare it."""
@@ -192,6 +204,8 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
     for step in job.steps:
         if step.resolve_sensors(capture, job.rig) is None:
             records.append(StepRecord(step.name, "not_applicable"))
+            if capture.kind in step.kinds and step.traits:
+                qc_rows.append(_qc_row(step.name, _not_applicable(step, capture, job.rig)))
             continue
         missing = [n for n in step.needs if n not in done]
         if missing:

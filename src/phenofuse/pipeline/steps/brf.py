@@ -139,6 +139,7 @@ STEP = Step(
     outputs=("brf",),
     context=("panels", "panel_corrections"),
     version="2",
+    traits=("brf_<nm>", "sun_zenith", "cloudiness_index"),
     description="BRF per band (inverse response, ILS or panel irradiance, date correction),"
     " sun_zenith, cloudiness_index, brf_<nm>",
 )

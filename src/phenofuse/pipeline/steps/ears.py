@@ -96,5 +96,6 @@ STEP = Step(
     section="ears",
     outputs=("<rgb>/ears", "ears.json"),
     version="5",
+    traits=("ear_count", "ear_density", "ear_top_height"),
     description="ear detection (ONNX), masks, ear_count, ear_density, ear_top_height",
 )

@@ -95,6 +95,7 @@ STEP = Step(
     section="organs",
     outputs=("labels", "sunlit", "damage"),
     version="3",
+    traits=("leaf_ratio", "ear_ratio", "damage_ratio"),
     description="labels (soil/leaf/ear), sunlit and damaged leaves; leaf_ratio, ear_ratio, "
     "damage_ratio",
 )

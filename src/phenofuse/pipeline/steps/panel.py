@@ -83,5 +83,6 @@ STEP = Step(
     kinds=("panel",),
     context=("panel_config",),
     version="1",
+    traits=("panel_brf_<nm>",),
     description="reference-target DN and BRF of panel captures (per-date correction)",
 )

@@ -104,6 +104,7 @@ STEP = Step(
     section="plant",
     outputs=("plant",),
     version="2",
+    traits=("plant_ratio", "green_ratio"),
     description="plant/background mask (800-nm histogram minimum, or RGB Excess Red) and "
     "plant_ratio, green_ratio",
 )

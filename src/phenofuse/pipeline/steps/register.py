@@ -185,6 +185,7 @@ STEP = Step(
     section="registration",
     outputs=("aligned_<sensor>", "depth", "height", "fused_mask", "ears_mask"),
     version="4",
+    traits=("plant_mask_error", "registered bands"),
     description="every slave aligned on the 800-nm master, cropped to the common zone; "
     "depth/height in the master frame; the common eroded plant mask (fused_mask); the ear "
     "mask in the master frame (ears_mask)",

@@ -90,6 +90,15 @@ STEP = Step(
     section="stereo",
     outputs=("<left>/depth", "<left>/height", "depth", "height"),
     version="3",
+    traits=(
+        "height_median",
+        "height_p75",
+        "height_p95",
+        "height_mean",
+        "leaf_angle_mean",
+        "plausible_height_pct",
+        "canopy_distance",
+    ),
     description="SGBM depth and height in the left RGB grid; height_*, leaf_angle_mean, "
     "plausible_height_pct, canopy_distance",
 )

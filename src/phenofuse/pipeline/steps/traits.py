@@ -139,6 +139,7 @@ STEP = Step(
     section="traits",
     context=("weather",),
     version="2",
+    traits=("per-organ brf_<nm>", "vegetation indices", "temperature", "cwsi"),
     description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ "
     "(on the registration's fused products)",
 )
