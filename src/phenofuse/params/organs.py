@@ -10,18 +10,46 @@ from __future__ import annotations
 from typing import Literal
 
 from phenofuse.params.base import Section, field
+from phenofuse.params.traits import SPECTRAL_ROLES
+
+
+def _role(name: str) -> str:
+    """``the rig's nir band (760-880 nm, nearest 800)`` for a field description."""
+    r = SPECTRAL_ROLES[name]
+    return (
+        f"the rig's {name} band ({r.window_nm[0]:g}-{r.window_nm[1]:g} nm, nearest {r.centre_nm:g})"
+    )
 
 
 class OrganParams(Section):
     """``[organs]``: soil / leaf / ear labels, sunny vs shady leaves, foliar damage on BRF."""
 
-    nir_band_nm: float = field(800.0, description="Band of the plant / soil threshold", unit="nm")
-    red_band_nm: float = field(680.0, description="Red band of NDVI", unit="nm")
-    blue_band_nm: float = field(
-        490.0, description="Blue band of the strong-sun soil test", unit="nm"
+    nir_band_nm: float | None = field(
+        None,
+        description=f"Band of the plant / soil threshold; None = {_role('nir')} "
+        "(docs/methods/traits.md#spectral-roles), a wavelength = the rig band within "
+        "band_tolerance_nm of it",
+        unit="nm",
+        gt=0,
+    )
+    red_band_nm: float | None = field(
+        None,
+        description=f"Red band of the damage NDVI; None = {_role('red')}",
+        unit="nm",
+        gt=0,
+    )
+    blue_band_nm: float | None = field(
+        None,
+        description=f"Blue band of the strong-sun soil test; None = {_role('blue')}",
+        unit="nm",
+        gt=0,
     )
     band_tolerance_nm: float = field(
-        15.0, description="Largest distance between a wanted band and the nearest one", unit="nm"
+        15.0,
+        description="Largest distance between a band set by wavelength (*_band_nm) and the "
+        "rig band used",
+        unit="nm",
+        ge=0,
     )
     brf_full_scale: float = field(
         1.0, description="The 800-nm histogram spans BRF [0, brf_full_scale]", gt=0
@@ -48,11 +76,12 @@ class OrganParams(Section):
         ge=0,
         le=1,
     )
-    rescue_band_nm: float = field(
-        900.0,
+    rescue_band_nm: float | None = field(
+        None,
         description="Band of the dark-leaf rescue test (leaves are flat from 800 to 900 nm, "
-        "soils rise)",
+        f"soils rise); None = {_role('nir2')}; without one the rescue is skipped",
         unit="nm",
+        gt=0,
     )
     rescue_ratio: float | None = field(
         0.985,
@@ -98,12 +127,13 @@ class OrganParams(Section):
         description="Re-tested pixels stay plant when they pass any of the blue / ExR tests "
         "(keeps brown damaged leaves, which fail the colour test) or all of them (stricter)",
     )
-    sunlit_band_nm: float = field(
-        490.0,
+    sunlit_band_nm: float | None = field(
+        None,
         description="Band of the sunny / shady split (Otsu on log10 BRF of the leaf pixels): "
         "a visible band, where little light is scattered into the shade (at 800 nm shaded "
-        "leaves get multiply scattered light and overlap sunlit ones)",
+        f"leaves get multiply scattered light and overlap sunlit ones); None = {_role('blue')}",
         unit="nm",
+        gt=0,
     )
     sunlit_median_size: int = field(
         3,

@@ -20,12 +20,20 @@
    (sunny leaves) or ``damage_ndvi_shady`` (shady leaves, whose NDVI the near-infrared-rich
    scattered light raises); optional morphological opening.
 
+Wavelengths above are the thesis rig's; each rule uses the rig's band of a **spectral role**
+(:func:`organ_bands`, docs/methods/traits.md#spectral-roles): ``nir`` for the threshold and
+NDVI (800 nm there, 840 nm on a MicaSense RedEdge), ``red`` for NDVI, ``blue`` for the
+strong-sun test and the sunny / shady split, ``nir2`` for the rescue. Without a ``nir`` band
+there are no masks (:class:`MissingBandError`); a rule whose band is missing is skipped with
+a ``no_band:<role>:<rule>`` record (``no_band:red:damage``).
+
 Outputs follow the data contract: ``labels`` uint8 (0 soil, 1 leaf, 2 ear), ``sunlit`` and
 ``damage`` bool.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,21 +44,59 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import find_peaks
 
 from phenofuse.params.organs import OrganParams
+from phenofuse.params.traits import BandChoice, format_bands, resolve_band
+from phenofuse.qc import Qc
 from phenofuse.segment.plant import Threshold, excess_red, first_histogram_minimum
 
 __all__ = [
     "LABEL_EAR",
     "LABEL_LEAF",
     "LABEL_SOIL",
+    "ORGAN_RULES",
+    "MissingBandError",
     "OrganMasks",
     "OrganParams",
     "nir_valley",
+    "organ_bands",
     "organ_masks",
 ]
 
 LABEL_SOIL = 0
 LABEL_LEAF = 1
 LABEL_EAR = 2
+
+#: Rule -> (spectral role of its band, ``[organs]`` field that sets a wavelength instead).
+#: The ``threshold`` band (role ``nir``) is also the near-infrared band of the other rules'
+#: ratios and of the damage NDVI.
+ORGAN_RULES: dict[str, tuple[str, str]] = {
+    "threshold": ("nir", "nir_band_nm"),  # plant / soil threshold
+    "rescue": ("nir2", "rescue_band_nm"),  # dark-leaf rescue, nir2 / nir
+    "strong_sun": ("blue", "blue_band_nm"),  # strong-sun soil test, blue / nir
+    "sunlit": ("blue", "sunlit_band_nm"),  # sunny / shady split
+    "damage": ("red", "red_band_nm"),  # damage NDVI, (nir - red) / (nir + red)
+}
+
+_RULE_WORDS = {
+    "threshold": "the organ masks' plant / soil threshold",
+    "rescue": "the dark-leaf rescue",
+    "strong_sun": "the strong-sun soil test",
+    "sunlit": "the sunny / shady split",
+    "damage": "the damage NDVI",
+}
+
+
+class MissingBandError(ValueError):
+    """The BRF stack has no band for the plant / soil threshold (role ``nir``): no masks.
+
+    Attributes
+    ----------
+    qc : Qc
+        ``no_band:nir``, its message naming the role, its window and the capture's bands.
+    """
+
+    def __init__(self, qc: Qc):
+        super().__init__(qc.message)
+        self.qc = qc
 
 
 @dataclass(frozen=True)
@@ -66,15 +112,21 @@ class OrganMasks:
     damage : numpy.ndarray
         bool H x W, damaged leaf pixels (a subset of the leaves).
     nir_threshold : Threshold
-        800-nm plant threshold (BRF) and how it was found (``valley``, ``first_minimum``
-        or ``otsu_fallback``).
+        Plant threshold on the ``nir`` band (BRF; 800 nm on the thesis rig) and how it was
+        found (``valley``, ``first_minimum`` or ``otsu_fallback``).
     sunlit_threshold : float
         Otsu threshold on the leaves' BRF in the sunlit band (BRF, not log; NaN when too
         few leaf pixels).
     strong_sun_rule : bool
         Whether the blue / ExR soil tests were applied.
-    qc : tuple of str
-        Flags (``strong_sun_rule_partial:no_rgb``, ``too_few_leaf_pixels``...).
+    qc : tuple of Qc
+        Problems (``no_band:red:damage``, ``strong_sun_rule_partial:no_rgb``,
+        ``too_few_leaf_pixels``...).
+    bands : dict
+        Rule (``threshold``, ``rescue``, ``strong_sun``, ``sunlit``, ``damage``;
+        :data:`ORGAN_RULES`) -> centre of the band of its role that it used (nm); None when
+        the rule did not run (no band, or not needed: ``strong_sun`` without strong sun,
+        ``rescue`` with ``rescue_ratio = None``).
     """
 
     labels: np.ndarray
@@ -83,7 +135,8 @@ class OrganMasks:
     nir_threshold: Threshold
     sunlit_threshold: float
     strong_sun_rule: bool
-    qc: tuple[str, ...] = ()
+    qc: tuple[Qc, ...] = ()
+    bands: dict[str, float | None] = dataclasses.field(default_factory=dict)
 
     @property
     def plant(self) -> np.ndarray:
@@ -101,10 +154,47 @@ class OrganMasks:
         return self.labels == LABEL_EAR
 
 
-def _band_index(band_nm: Sequence[float], wanted: float, tolerance: float) -> int | None:
-    bands = np.asarray(band_nm, dtype=float)
-    i = int(np.argmin(np.abs(bands - wanted)))
-    return i if abs(bands[i] - wanted) <= tolerance else None
+def organ_bands(
+    band_nm: Sequence[float], params: OrganParams | None = None
+) -> dict[str, BandChoice]:
+    """The rig band of each organ-mask rule (:data:`ORGAN_RULES`).
+
+    A rule's ``[organs] <rule>_band_nm`` wavelength, when set, picks the band within
+    ``band_tolerance_nm`` of it; else the rule's spectral role picks the rig's band
+    (:func:`phenofuse.params.traits.resolve_band`: inside the role's window, nearest its
+    preferred centre).
+
+    Parameters
+    ----------
+    band_nm
+        Centre wavelength of each page of the BRF stack (nm).
+    params
+        ``[organs]`` parameters.
+
+    Returns
+    -------
+    dict
+        Rule -> :class:`~phenofuse.params.traits.BandChoice`.
+    """
+    p = params or OrganParams()
+    out = {}
+    for rule, (role, key) in ORGAN_RULES.items():
+        nm = getattr(p, key)
+        out[rule] = resolve_band(
+            role, band_nm, nm, p.band_tolerance_nm, f"[organs] {key}" if nm is not None else ""
+        )
+    return out
+
+
+def _no_band(rule: str, choice: BandChoice, band_nm, consequence: str, **kw) -> Qc:
+    """``no_band:<role>:<rule>`` (``no_band:nir`` for the threshold)."""
+    code = "no_band:nir" if rule == "threshold" else f"no_band:{choice.role}:{rule}"
+    return Qc(
+        code,
+        f"{_RULE_WORDS[rule]} needs {choice.need()}; this capture's BRF bands are "
+        f"{format_bands(band_nm)}: {consequence}",
+        **kw,
+    )
 
 
 def _majority(mask: np.ndarray, valid: np.ndarray, size: int) -> np.ndarray:
@@ -196,8 +286,10 @@ def organ_masks(
     brf
         float H x W x C BRF stack (NaN = no value), pages at ``band_nm``.
     band_nm
-        Centre wavelength of each page (nm); 800 nm is required, 680 nm for damage, 490 nm
-        for the strong-sun rule and the sunny / shady split, 900 nm for the dark-leaf rescue.
+        Centre wavelength of each page (nm). The band of each rule is that of its spectral
+        role (:func:`organ_bands`): a ``nir`` band (760-880 nm; 800 nm on the thesis rig)
+        is required, ``red`` for damage, ``blue`` for the strong-sun rule and the sunny /
+        shady split, ``nir2`` (~900 nm) for the dark-leaf rescue.
     params
         Thresholds and bands.
     cloudiness_index
@@ -210,6 +302,11 @@ def organ_masks(
     Returns
     -------
     OrganMasks
+
+    Raises
+    ------
+    MissingBandError
+        No band plays the ``nir`` role (its ``qc`` says which window and which bands).
     """
     p = params or OrganParams()
     stack = np.asarray(brf)
@@ -219,15 +316,26 @@ def organ_masks(
         raise ValueError(
             f"brf must be H x W x C with C = len(band_nm) = {len(band_nm)}, got {stack.shape}"
         )
-    qc: list[str] = []
-    i_nir = _band_index(band_nm, p.nir_band_nm, p.band_tolerance_nm)
-    if i_nir is None:
-        raise ValueError(f"no band within {p.band_tolerance_nm} nm of {p.nir_band_nm} nm")
-    nir = stack[..., i_nir]
+    qc: list[Qc] = []
+    choice = organ_bands(band_nm, p)
+    used: dict[str, float | None] = {rule: c.band_nm for rule, c in choice.items()}
+    if not choice["threshold"].found:
+        raise MissingBandError(
+            _no_band(
+                "threshold",
+                choice["threshold"],
+                band_nm,
+                "no organ masks",
+                severity="error",
+                fix="add a near-infrared camera, or set [organs] nir_band_nm to the centre "
+                "of the rig's near-infrared band",
+            )
+        )
+    nir = stack[..., choice["threshold"].index]
     shape = nir.shape
 
-    def page(wanted: float) -> np.ndarray | None:
-        i = _band_index(band_nm, wanted, p.band_tolerance_nm)
+    def page(rule: str) -> np.ndarray | None:
+        i = choice[rule].index
         return None if i is None else stack[..., i]
 
     # 1. plant vs soil ------------------------------------------------------------------
@@ -241,29 +349,58 @@ def organ_masks(
     )
     with np.errstate(invalid="ignore", divide="ignore"):
         plant = nir > threshold.value
-        rescue = page(p.rescue_band_nm)
+        rescue = page("rescue")
         if p.rescue_ratio is not None and rescue is not None:
             dark = ~plant & (nir > p.rescue_floor * threshold.value)
             plant |= dark & (rescue / nir < p.rescue_ratio)
+    if p.rescue_ratio is None or rescue is None:
+        used["rescue"] = None
+    if p.rescue_ratio is not None and rescue is None:
+        qc.append(
+            _no_band(
+                "rescue",
+                choice["rescue"],
+                band_nm,
+                "no rescue, deeply shaded leaves below the threshold stay soil",
+                severity="info",
+                fix="set [organs] rescue_ratio = none if the rig has no ~900-nm band",
+            )
+        )
     strong = cloudiness_index is not None and bool(
         np.isfinite(cloudiness_index) and cloudiness_index < p.strong_sun_ct
     )
     applied = False
+    blue = page("strong_sun")
+    if not strong or blue is None:
+        used["strong_sun"] = None
     if strong:
-        blue = page(p.blue_band_nm)
         tests: list[np.ndarray] = []
         with np.errstate(invalid="ignore", divide="ignore"):
             low = plant & (nir < p.low_nir_brf)
             if blue is not None:
                 tests.append(blue / nir < p.blue_nir_ratio)
             else:
-                qc.append("strong_sun_rule_partial:no_blue")
+                qc.append(
+                    _no_band(
+                        "strong_sun",
+                        choice["strong_sun"],
+                        band_nm,
+                        "the strong-sun rule ran "
+                        + ("the RGB Excess Red test only" if rgb is not None else "no test"),
+                    )
+                )
             if rgb is not None:
                 if np.shape(rgb)[:2] != shape:
                     raise ValueError(f"rgb shape {np.shape(rgb)} does not match the BRF {shape}")
                 tests.append(np.nan_to_num(excess_red(rgb), nan=np.inf) < p.exr_threshold)
             else:
-                qc.append("strong_sun_rule_partial:no_rgb")
+                qc.append(
+                    Qc(
+                        "strong_sun_rule_partial:no_rgb",
+                        "no RGB image registered to the master: the strong-sun rule ran "
+                        + ("the blue test only" if blue is not None else "no test"),
+                    )
+                )
         if tests:
             combine = np.logical_or if p.strong_sun_combine == "any" else np.logical_and
             keep = functools.reduce(combine, tests)
@@ -281,10 +418,19 @@ def organ_masks(
     leaves = labels == LABEL_LEAF
 
     # 3. sunny vs shady leaves ------------------------------------------------------------
-    sun_page = page(p.sunlit_band_nm)
+    sun_page = page("sunlit")
     if sun_page is None:
-        qc.append(f"no_band:{p.sunlit_band_nm:g}:sunlit_from_nir")
+        qc.append(
+            _no_band(
+                "sunlit",
+                choice["sunlit"],
+                band_nm,
+                f"split on the {choice['threshold'].band_nm:g}-nm band instead (canopy-scattered "
+                "light makes shaded leaves as bright as sunlit ones there)",
+            )
+        )
         sun_page = nir
+        used["sunlit"] = choice["threshold"].band_nm
     with np.errstate(invalid="ignore", divide="ignore"):
         log_sun = np.log10(np.where(sun_page > 0, sun_page, np.nan))
     leaf_values = log_sun[leaves]
@@ -299,10 +445,16 @@ def organ_masks(
     else:
         t_sun = float("nan")
         sunlit = np.zeros(shape, bool)
-        qc.append("too_few_leaf_pixels")
+        qc.append(
+            Qc(
+                "too_few_leaf_pixels",
+                f"{leaf_values.size} leaf pixels with a BRF (fewer than min_leaf_pixels = "
+                f"{p.min_leaf_pixels}, or all equal): no sunny / shady split",
+            )
+        )
 
     # 4. foliar damage --------------------------------------------------------------------
-    red = page(p.red_band_nm)
+    red = page("damage")
     if red is not None:
         shady_t = p.damage_ndvi if p.damage_ndvi_shady is None else p.damage_ndvi_shady
         if not np.isfinite(t_sun):
@@ -316,6 +468,6 @@ def organ_masks(
             damage = cv2.morphologyEx(damage.view(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
     else:
         damage = np.zeros(shape, bool)
-        qc.append("no_red_band:damage")
+        qc.append(_no_band("damage", choice["damage"], band_nm, "no damage mask, no damage_ratio"))
 
-    return OrganMasks(labels, sunlit, damage, threshold, t_sun, applied, tuple(qc))
+    return OrganMasks(labels, sunlit, damage, threshold, t_sun, applied, tuple(qc), used)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from phenofuse.io.images import InputError
 from phenofuse.pipeline.framework import Step, StepContext, StepOutput, StepSkipped, TraitValue
 from phenofuse.pipeline.steps._common import brf_stack
 from phenofuse.qc import Qc
-from phenofuse.segment.organs import OrganParams, organ_masks
+from phenofuse.segment.organs import MissingBandError, OrganMasks, OrganParams, organ_masks
 from phenofuse.segment.plant import relative_rgb
 
 
@@ -22,40 +25,65 @@ def _aligned_rgb(ctx: StepContext) -> np.ndarray | None:
     return relative_rgb(rgb, gains) if gains is not None else rgb
 
 
+def _brf_masks(ctx: StepContext, p: OrganParams, ears, out: StepOutput) -> OrganMasks | None:
+    """The BRF organ masks; None (with the ``no_band:nir`` record) when no band plays the
+    ``nir`` role (docs/methods/traits.md#spectral-roles)."""
+    meta = ctx.upstream_meta["brf"]
+    ct = meta.get("cloudiness_index")
+    try:
+        masks = organ_masks(brf_stack(ctx), meta["band_nm"], p, ct, _aligned_rgb(ctx), ears)
+    except MissingBandError as exc:
+        if not ctx.has_product("plant"):
+            raise InputError(exc.qc.code, exc.qc.message, exc.qc.fix) from None
+        out.qc.append(
+            dataclasses.replace(
+                exc.qc,
+                severity="warning",
+                message=exc.qc.message.replace(
+                    "no organ masks", "labels from the plant step's mask, no damage"
+                ),
+            )
+        )
+        return None
+    out.qc.extend(masks.qc)
+    return masks
+
+
 def organs_step(ctx: StepContext) -> StepOutput:
     """Organ labels (0 soil, 1 leaf, 2 ear), sunlit and damaged leaves
     (docs/methods/organs.md).
 
-    With BRF: the 800-nm threshold (plus the blue / ExR tests under strong sun), Otsu
-    sunny/shady split and NDVI damage. Without: the plant mask of the ``plant`` step, with
-    the ears step's mask as ears when it is in the same frame.
+    With BRF: the threshold on the rig's ``nir`` band (plus the blue / ExR tests under strong
+    sun), Otsu sunny/shady split and NDVI damage, each rule on the band of its spectral role.
+    Without (or without a ``nir`` band): the plant mask of the ``plant`` step, with the ears
+    step's mask as ears when it is in the same frame.
     """
     p: OrganParams = ctx.params  # type: ignore[assignment]
     out = StepOutput()
     ears = ctx.product("ears_mask").astype(bool) if ctx.has_product("ears_mask") else None
-    if ctx.has_product("brf"):
-        meta = ctx.upstream_meta["brf"]
-        ct = meta.get("cloudiness_index")
-        masks = organ_masks(brf_stack(ctx), meta["band_nm"], p, ct, _aligned_rgb(ctx), ears)
-        out.qc.extend(Qc(q, q) for q in masks.qc)
+    masks = _brf_masks(ctx, p, ears, out) if ctx.has_product("brf") else None
+    if masks is not None:
         labels = masks.labels
+        nir = masks.bands["threshold"]
         method = (
-            f"brf800_{masks.nir_threshold.method}(threshold={masks.nir_threshold.value:.3f},"
+            f"brf{nir:g}_{masks.nir_threshold.method}(threshold={masks.nir_threshold.value:.3f},"
             f"strong_sun_rule={masks.strong_sun_rule})"
         )
         out.rasters.update(
             sunlit=masks.sunlit.astype(np.uint8), damage=masks.damage.astype(np.uint8)
         )
-        shady = p.damage_ndvi if p.damage_ndvi_shady is None else p.damage_ndvi_shady
-        out.traits.append(
-            TraitValue(
-                "image",
-                "damage_ratio",
-                float(masks.damage.mean()),
-                "fraction",
-                f"ndvi_lt(sunny={p.damage_ndvi:g},shady={shady:g})",
+        red = masks.bands["damage"]
+        if red is not None:  # without a red band there is no damage mask, not a zero one
+            shady = p.damage_ndvi if p.damage_ndvi_shady is None else p.damage_ndvi_shady
+            out.traits.append(
+                TraitValue(
+                    "image",
+                    "damage_ratio",
+                    float(masks.damage.mean()),
+                    "fraction",
+                    f"ndvi(R{nir:g},R{red:g})_lt(sunny={p.damage_ndvi:g},shady={shady:g})",
+                )
             )
-        )
     elif ctx.has_product("plant"):
         plant = ctx.product("plant").astype(bool)
         labels = plant.astype(np.uint8)
@@ -94,7 +122,7 @@ STEP = Step(
     uses=("brf", "plant", "ears", "register"),
     section="organs",
     outputs=("labels", "sunlit", "damage"),
-    version="3",
+    version="4",
     traits=("leaf_ratio", "ear_ratio", "damage_ratio"),
     description="labels (soil/leaf/ear), sunlit and damaged leaves; leaf_ratio, ear_ratio, "
     "damage_ratio",

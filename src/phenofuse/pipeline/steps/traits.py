@@ -9,7 +9,7 @@ from phenofuse.config import TraitParams
 from phenofuse.pipeline.framework import Step, StepContext, StepOutput, TraitValue, resolve_role
 from phenofuse.pipeline.steps._common import brf_stack
 from phenofuse.qc import Qc
-from phenofuse.traits import INDICES, compute_index, organ_median
+from phenofuse.traits import INDICES, IndexBands, index_values, organ_median, resolve_index
 from phenofuse.traits import thermal as th
 from phenofuse.traits.fusion import fused_organ_inputs
 
@@ -58,14 +58,12 @@ def _temperature(ctx: StepContext, shape) -> tuple[np.ndarray | None, str | None
     return (temperature if temperature.shape == shape else None), thermal
 
 
-def _index_unavailable(idx, band_nm: list[float]) -> Qc:
-    need = ", ".join(f"{b:g}" for b in idx.bands_nm)
-    have = ", ".join(f"{b:g}" for b in band_nm) or "none"
+def _index_unavailable(bands: IndexBands) -> Qc:
+    """``index_unavailable:<name>``, the message naming the missing role and its window."""
     return Qc(
-        f"index_unavailable:{idx.name}",
-        f"{idx.name} needs bands at {need} nm (within 15 nm); this capture's BRF bands are "
-        f"{have} nm: no {idx.name}",
-        fix=f"remove {idx.name} from [traits] indices, or add a camera of the missing band",
+        f"index_unavailable:{bands.index.name}",
+        bands.unavailable_message(),
+        fix=bands.unavailable_fix(),
     )
 
 
@@ -88,6 +86,15 @@ def traits_step(ctx: StepContext) -> StepOutput:
         masks["shady_leaves"] = ~sunlit & (labels == 1)
     band_nm = list(meta["band_nm"])
     organ_stack, masks, fused_tag = _fused(ctx, p, stack, masks)
+    # each index on the rig's bands of its roles (docs/methods/traits.md#spectral-roles);
+    # the image-level index uses the bands as they are (all pixels, no fusion)
+    indices = {}
+    for name in p.indices:
+        bands = resolve_index(INDICES[name], band_nm, p.bands)
+        if not bands.available:
+            out.qc.append(_index_unavailable(bands))
+            continue
+        indices[name] = (bands, index_values(bands, stack), index_values(bands, organ_stack))
     temperature, thermal = _temperature(ctx, labels.shape)
     if temperature is not None and "sunny_leaves" in masks:
         out.traits.extend(_cwsi_traits(ctx, temperature, masks["sunny_leaves"], meta, p))
@@ -115,17 +122,10 @@ def traits_step(ctx: StepContext) -> StepOutput:
                         f"median_brf_over_organ_mask{fused_tag}",
                     )
                 )
-        for name in p.indices:
-            idx = INDICES[name]
-            # the image-level index uses the bands as they are (all pixels, no fusion)
-            values = compute_index(idx, stack if organ == "image" else organ_stack, band_nm)
-            if values is None:
-                if organ == "image":
-                    out.qc.append(_index_unavailable(idx, band_nm))
-                continue
-            tag = "" if organ == "image" else fused_tag
+        for name, (bands, image_values, organ_values) in indices.items():
+            values, tag = (image_values, "") if organ == "image" else (organ_values, fused_tag)
             out.traits.append(
-                TraitValue(organ, name, organ_median(values, m), "1", f"median({idx.formula}){tag}")
+                TraitValue(organ, name, organ_median(values, m), "1", f"{bands.method}{tag}")
             )
     return out
 
@@ -138,7 +138,7 @@ STEP = Step(
     uses=("register",),
     section="traits",
     context=("weather",),
-    version="2",
+    version="3",
     traits=("per-organ brf_<nm>", "vegetation indices", "temperature", "cwsi"),
     description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ "
     "(on the registration's fused products)",
