@@ -38,3 +38,16 @@ def test_a_rig_without_a_stereo_pair_says_so(tmp_path):
     message = qc["not_applicable:stereo"]["message"]
     assert "height_median" in message
     assert "the rig has no stereo pair ([stereo] of rig.toml)" in message
+
+
+def test_a_rig_without_thermal_or_weather_says_why_temperature_is_absent(tmp_path):
+    campaign = tiny_campaign(tmp_path / "c", n_captures=1, n_plots=1, seed=5)
+    summary = run_campaign(campaign, workers=1, progress=False, report=False)
+    qc = {q["reason"]: q for q in summary.results[0].qc}
+    assert "the rig has no thermal camera" in qc["no_thermal:temperature"]["message"]
+    assert qc["no_thermal:temperature"]["severity"] == "info"
+    assert "680" in qc["index_unavailable:ndvi"]["message"]  # an 800-nm-only rig
+    traits = pd.read_parquet(summary.output_dir / "traits.parquet")
+    # info records explain what is absent; they do not flag the values that were made
+    made = traits[traits.step == "traits"]
+    assert len(made) and not made.qc.str.contains("no_thermal|index_unavailable").any()

@@ -312,9 +312,14 @@ def _write_capture_files(folder, capture_id, frame, records, step_meta, qc_rows)
 
 
 def _trait_rows(step: str, marker: dict, manifest_qc: list[tuple[str, str]]) -> list[dict]:
-    """A succeeded step's trait rows, flagged with its qc codes and the row's manifest ones."""
+    """A succeeded step's trait rows, flagged with its qc codes (warnings and errors: an info
+    record, e.g. a trait the rig cannot make, says nothing of the values made) and the row's
+    manifest ones."""
     flags = ";".join(
-        sorted({q["code"] for q in marker.get("qc", [])} | {r for r, _ in manifest_qc})
+        sorted(
+            {q["code"] for q in marker.get("qc", []) if q.get("severity") != "info"}
+            | {r for r, _ in manifest_qc}
+        )
     )
     rows = []
     for t in marker.get("traits", []):

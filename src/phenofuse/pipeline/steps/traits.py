@@ -19,7 +19,26 @@ def _cwsi_traits(ctx: StepContext, temperature, sunny, brf_meta, p: TraitParams)
     references from the weather of the minutes before the capture."""
     weather = ctx.context.get("weather")
     tp = p.thermal
-    if not weather or np.count_nonzero(sunny) < p.min_organ_pixels:
+    if not weather:
+        ctx.warn(
+            Qc(
+                "no_weather:cwsi",
+                "the campaign has no weather table: no cwsi (its wet and dry references need "
+                "air temperature, humidity, wind and radiation)",
+                "info",
+                "add weather.csv and set [paths] weather (docs/data-format.md)",
+            )
+        )
+        return []
+    if np.count_nonzero(sunny) < p.min_organ_pixels:
+        ctx.warn(
+            Qc(
+                "too_few_sunny_leaf_pixels:cwsi",
+                f"fewer than [traits] min_organ_pixels = {p.min_organ_pixels} sunny-leaf "
+                "pixels: no cwsi",
+                "info",
+            )
+        )
         return []
     try:
         t_leaf = th.sunny_leaf_temperature_c(temperature, sunny, tp)
@@ -51,11 +70,18 @@ def _fused(ctx: StepContext, p: TraitParams, stack, masks):
 
 
 def _temperature(ctx: StepContext, shape) -> tuple[np.ndarray | None, str | None]:
+    """The registered thermal image in the labels' frame, or None with the reason in qc."""
     thermal = resolve_role("thermal", ctx.rig)
-    if thermal is None or not ctx.has_product(f"aligned_{thermal}"):
-        return None, thermal
-    temperature = ctx.product(f"aligned_{thermal}")
-    return (temperature if temperature.shape == shape else None), thermal
+    if thermal is None:
+        why = "the rig has no thermal camera"
+    elif not ctx.has_product(f"aligned_{thermal}"):
+        why = f"{thermal} is not registered on the master for this capture"
+    elif ctx.product(f"aligned_{thermal}").shape != shape:
+        why = f"the registered {thermal} image is not in the labels' frame"
+    else:
+        return ctx.product(f"aligned_{thermal}"), thermal
+    ctx.warn(Qc("no_thermal:temperature", f"{why}: no temperature, no cwsi", "info"))
+    return None, thermal
 
 
 def _index_unavailable(bands: IndexBands) -> Qc:
@@ -63,7 +89,8 @@ def _index_unavailable(bands: IndexBands) -> Qc:
     return Qc(
         f"index_unavailable:{bands.index.name}",
         bands.unavailable_message(),
-        fix=bands.unavailable_fix(),
+        "info",
+        bands.unavailable_fix(),
     )
 
 
