@@ -22,7 +22,7 @@ from phenofuse.pipeline.runner import run_campaign
 from phenofuse.pipeline.steps import STEPS
 from phenofuse.simulate import simulate_campaign
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]  # ~40 runs of a small campaign
 
 CANOPY = "C0002"
 PANEL = "C0001"  # the first of the two panel captures of the date
@@ -132,6 +132,19 @@ CHANGES: list[tuple[str, Callable[[Path], None], dict[str, set[str]]]] = [
     ("slave image", lambda r: _bump_image(_image(r, CANOPY, "ms550")), {CANOPY: {"register"}}),
     ("thermal image", lambda r: _bump_image(_image(r, CANOPY, "thermal")), {CANOPY: {"register"}}),
     (
+        "left RGB image",  # the left camera is the pair's reference and the RGB camera nearest
+        lambda r: _bump_image(_image(r, CANOPY, "rgb_left")),  # the master (register)
+        {CANOPY: {"stereo", "ears", "plant", "register"}},
+    ),
+    *[
+        (
+            f"{band} image",
+            lambda r, b=band: _bump_image(_image(r, CANOPY, b)),
+            {CANOPY: {"register"}},
+        )
+        for band in ("ms490", "ms680", "ms720", "ms900")
+    ],
+    (
         "right RGB image",
         lambda r: _bump_image(_image(r, CANOPY, "rgb_right")),
         {CANOPY: {"stereo"}},
@@ -151,6 +164,26 @@ CHANGES: list[tuple[str, Callable[[Path], None], dict[str, set[str]]]] = [
         "slave response curve",
         lambda r: _edit_toml(r / "rig.toml", _camera("ms550.response_coefficients", [4.0e4])),
         {CANOPY: {"brf"}, PANELS: {"panel"}},
+    ),
+    (
+        "slave band width",
+        lambda r: _edit_toml(r / "rig.toml", _camera("ms550.bandwidth_nm", 12.0)),
+        {CANOPY: {"brf"}, PANELS: {"panel"}},
+    ),
+    (
+        "slave bit depth",
+        lambda r: _edit_toml(r / "rig.toml", _camera("ms550.bit_depth", 12)),
+        {CANOPY: {"register", "brf"}, PANELS: {"panel"}},
+    ),
+    (
+        "RGB channel gains",
+        lambda r: _edit_toml(r / "rig.toml", _camera("rgb_left.channel_gains", [0.85, 1.0, 0.83])),
+        {CANOPY: {"stereo", "plant", "organs"}},
+    ),
+    (
+        "thermal emissivity",  # no step reads it: nothing is recomputed
+        lambda r: _edit_toml(r / "rig.toml", _camera("thermal.emissivity", 0.97)),
+        {},
     ),
     (
         "RGB intrinsics",
@@ -180,7 +213,7 @@ CHANGES: list[tuple[str, Callable[[Path], None], dict[str, set[str]]]] = [
     ),
     (
         "weather table",
-        lambda r: _scale_csv_column(r / "weather.csv", 2, 1.01),
+        lambda r: _scale_csv_column(r / "weather.csv", 1, 1.01),  # air temperature
         {CANOPY: {"traits"}},
     ),
 ]
@@ -229,6 +262,8 @@ SECTIONS = [
     ("[organs]", _section("organs", "damage_ndvi", 0.25), {CANOPY: {"organs"}}),
     ("[traits]", _section("traits", "min_organ_pixels", 40), {CANOPY: {"traits"}}),
     ("[site]", _section("site", "latitude", 50.0), {CANOPY: {"brf"}}),
+    ("[processing]", _section("processing", "progress", False), {}),
+    ("[campaign]", _section("campaign", "description", "another text"), {}),
 ]
 
 
