@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 from phenofuse.examples import render_nir, render_rgb, synthetic_scene
+from phenofuse.io.images import encoding_of, read_image
 from phenofuse.segment.plant import (
     excess_red,
     first_histogram_minimum,
+    linearise_srgb,
     nir_plant_mask,
     rgb_plant_mask,
+    rgb_vegetation_mask,
 )
 
 
@@ -58,11 +61,12 @@ def test_excess_red_values():
 
 @pytest.fixture(scope="module")
 def sim_rgb():
-    """Left RGB image and true plant mask of simulated captures, before and after heading."""
+    """Left RGB image and true plant mask of simulated captures: stem elongation, flowering,
+    dough (senescent leaves and ears)."""
     from phenofuse.simulate import simulate_capture
 
     out = {}
-    for bbch in (32.0, 65.0):
+    for bbch in (32.0, 65.0, 85.0):
         cap = simulate_capture(
             stage_bbch=bbch, cloudiness=0.0, resolution_scale=0.25, seed=0,
             sensors=["rgb_left"], correspondence=False,
@@ -79,7 +83,8 @@ def test_rgb_mask_on_relative_reflectance_before_and_after_heading(sim_rgb):
     digital numbers the green channel's larger response lowers soil's ExR below 0.05 (BBCH
     32: most soil taken for plant); the adaptive threshold recovers the vegetative canopy
     (IoU 0.98) but splits sunlit from shaded leaves in the closed canopy (IoU 0.48)."""
-    for bbch, (rgb, truth, gains) in sim_rgb.items():
+    for bbch in (32.0, 65.0):
+        rgb, truth, gains = sim_rgb[bbch]
         mask, t, how = rgb_plant_mask(rgb, 0.05, gains)
         assert how == "relative_reflectance" and t == 0.05
         assert _iou(mask, truth) > 0.93, bbch
@@ -91,3 +96,117 @@ def test_rgb_mask_on_relative_reflectance_before_and_after_heading(sim_rgb):
     rgb, truth, _ = sim_rgb[65.0]
     adaptive, _, how = rgb_plant_mask(rgb, 0.05)
     assert how == "otsu" and _iou(adaptive, truth) < 0.7  # why the gains matter
+
+
+# --------------------------------------------------------------------------------------
+# RGB plant mask with senescent tissue (rgb_vegetation_mask)
+# --------------------------------------------------------------------------------------
+
+GREEN, YELLOW, SOIL = (60, 160, 40), (200, 180, 30), (150, 110, 80)  # linear DN
+
+
+def _patches(shares: dict[tuple[int, int, int], float], n: int = 10_000) -> np.ndarray:
+    """A 1 x n RGB image made of colour patches in the given shares (noise-free)."""
+    rows = [np.tile(c, (round(f * n), 1)) for c, f in shares.items()]
+    return np.concatenate(rows)[None].astype(np.uint16)
+
+
+def test_linearise_srgb_inverts_the_transfer_curve():
+    v = np.array([0, 10, 128, 255], np.uint8)
+    lin = linearise_srgb(v, 255.0) / 255.0
+    # IEC 61966-2-1: 10/255 is on the linear toe (/12.92), 128/255 -> 0.21586
+    assert lin == pytest.approx([0.0, 10 / 255 / 12.92, 0.21586, 1.0], abs=2e-5)
+
+
+def test_yellow_tissue_is_plant_and_soil_colour_is_unresolved():
+    img = _patches({GREEN: 0.3, YELLOW: 0.3, SOIL: 0.4})
+    vm = rgb_vegetation_mask(img, adaptive=False)
+    assert vm.green_share == pytest.approx(0.3) and vm.yellow_share == pytest.approx(0.3)
+    assert vm.unresolved_share == pytest.approx(0.4)
+    # senescent tissue present and 40 % soil-coloured (> 20 %): soil or ripe straw?
+    assert vm.ambiguous
+    assert (vm.plant_ratio_low, vm.plant_ratio_high) == pytest.approx((0.6, 1.0))
+    # no yellow tissue: the soil-coloured pixels are soil (a vegetative canopy)
+    vm = rgb_vegetation_mask(_patches({GREEN: 0.6, SOIL: 0.4}), adaptive=False)
+    assert not vm.ambiguous and vm.mask.mean() == pytest.approx(0.6)
+    # the thesis' Excess Red alone misses the yellow tissue
+    green, _, _ = rgb_plant_mask(img, adaptive=False)
+    assert green.mean() == pytest.approx(0.3)
+
+
+def test_otsu_is_refused_between_green_and_yellow_tissue():
+    rng = np.random.default_rng(3)
+    img = _patches({GREEN: 0.4, YELLOW: 0.6}).astype(float)
+    img = np.clip(img * rng.normal(1, 0.03, img.shape), 1, None)  # two ExR modes
+    _, t, how = rgb_plant_mask(img)
+    assert how == "otsu"  # a valley, but between two plant tissues
+    _, t, how = rgb_plant_mask(img, soil_blue_min=0.15)
+    assert how == "fixed" and t == 0.05
+    vm = rgb_vegetation_mask(img)
+    assert vm.threshold_method == "fixed" and vm.mask.mean() == 1.0 and not vm.ambiguous
+
+
+@pytest.mark.slow
+def test_plant_mask_against_the_simulator_truth(sim_rgb):
+    """Green or yellow on the thesis-rig simulator (quarter size), measured plant-ratio
+    errors: BBCH 32 +0.023 (raw DN) / +0.028 (gains); BBCH 65 -0.001 (gains; raw: Otsu splits
+    sunlit from shaded leaves, 43 % unresolved, refused); BBCH 85 -0.033 (raw) / -0.118
+    (gains: pale ears are soil-coloured). Tolerances: those values + 0.02."""
+    expect = {  # bbch: (raw |error|, gains |error|), None = refused
+        32.0: (0.045, 0.05),
+        65.0: (None, 0.02),
+        85.0: (0.055, 0.14),
+    }
+    for bbch, (rgb, truth, gains) in sim_rgb.items():
+        for tol, g in zip(expect[bbch], (None, gains), strict=True):
+            vm = rgb_vegetation_mask(rgb, channel_gains=g)
+            if tol is None:
+                assert vm.ambiguous, bbch
+                assert vm.plant_ratio_low < truth.mean() <= vm.plant_ratio_high
+                continue
+            assert not vm.ambiguous, (bbch, g)
+            assert abs(vm.mask.mean() - truth.mean()) < tol, (bbch, g, vm.mask.mean())
+            assert _iou(vm.mask, truth) > 0.82, (bbch, g)
+    # at BBCH 85 the thesis' green mask alone finds a fraction of the plants
+    rgb, truth, gains = sim_rgb[85.0]
+    green, _, _ = rgb_plant_mask(rgb, 0.05, gains)
+    assert green.mean() < 0.1 < 0.9 < truth.mean()
+
+
+def _gwhd(shared_data, name: str) -> np.ndarray:
+    folder = "gwhd2020_kaggle_sample" if name.endswith(".jpg") else "gwhd2021_sample"
+    img = read_image(shared_data / folder / name, "rgb")
+    assert encoding_of(img) == "srgb"  # 8-bit JPEG / PNG: sRGB-encoded
+    return linearise_srgb(img, 255.0)
+
+
+UTOKYO = {  # GWHD 2021, ripening (NARO-Tsukuba), mostly plant: evaluation only
+    "0b7c6d1dc3d816806c73e334a21ff74e906ea550cd6435e1ae5ada74df04cd26.png": 0.878,
+    "0c28d728786fc3ab3788486437edba43474bcf0fcc26eb4c002badf23b18fec1.png": 0.891,
+}
+
+
+@pytest.mark.parametrize("name", sorted(UTOKYO))
+def test_ripening_canopy_is_not_taken_for_soil(shared_data, name):
+    """The two GWHD 2021 ripening images (held out: the rule was set on GWHD 2020 and the
+    simulator): Excess Red alone gave plant_ratio 0.0004 / 0.0013; green or yellow gives
+    0.878 / 0.891, most of it yellow tissue (ears, senescent leaves)."""
+    folder = "gwhd2021_sample"
+    raw = np.asarray(read_image(shared_data / folder / name, "rgb"))
+    before, _, how = rgb_plant_mask(raw)
+    assert how == "fixed" and before.mean() < 0.002
+    vm = rgb_vegetation_mask(_gwhd(shared_data, name))
+    assert not vm.ambiguous
+    assert vm.mask.mean() == pytest.approx(UTOKYO[name], abs=0.02)
+    assert vm.green_share < 0.1 < 0.75 < vm.yellow_share
+
+
+def test_ripe_straw_the_colour_of_soil_is_refused(shared_data):
+    """GWHD 2020 0a97d54ae (awned, ripening): 43 % of the pixels are soil-coloured (ripe
+    straw and ears have the chromaticity of the dry soil of 0a73f8a0f): no plant_ratio, its
+    bounds instead. 3c1168fe0 (green heads and leaves): no senescent tissue, reported."""
+    vm = rgb_vegetation_mask(_gwhd(shared_data, "0a97d54ae.jpg"))
+    assert vm.ambiguous and vm.green_share < 0.01
+    assert 0.5 < vm.plant_ratio_low < 0.65 and vm.plant_ratio_high == pytest.approx(1.0)
+    vm = rgb_vegetation_mask(_gwhd(shared_data, "3c1168fe0.jpg"))
+    assert not vm.ambiguous and vm.mask.mean() > 0.75

@@ -1,4 +1,13 @@
-"""Reading and writing image rasters (TIFF), atomically, with clear errors."""
+"""Reading and writing image rasters, atomically, with clear errors.
+
+Sensor images are read from TIFF (any bit depth, the camera's native digital numbers), PNG
+(8 or 16 bit) and JPEG (8 bit), colour as R, G, B. A TIFF and a 16-bit PNG are taken as
+linear; an 8-bit JPEG or PNG as sRGB-encoded (JPEG/JFIF and PNG without a ``gAMA`` chunk of
+1.0 are sRGB by their standards): :func:`read_image` returns a :class:`SensorImage` whose
+``encoding`` says which, and :func:`image_issues` flags the sRGB ones (``nonlinear_jpeg:`` /
+``nonlinear_png:``): their digital numbers are not proportional to radiance. Products are
+written as TIFF only.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +21,86 @@ from typing import Any
 
 import numpy as np
 import tifffile
+
+#: File suffixes of the sensor images phenofuse reads (any case).
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg")
+_MAGIC = {b"II*\x00": "tiff", b"MM\x00*": "tiff", b"II+\x00": "tiff", b"MM\x00+": "tiff"}
+
+
+class SensorImage(np.ndarray):
+    """A sensor image: a numpy array that remembers its file format and encoding.
+
+    Attributes
+    ----------
+    file_format : str
+        ``"tiff"``, ``"png"`` or ``"jpeg"``.
+    encoding : str
+        ``"linear"`` (digital numbers proportional to radiance) or ``"srgb"`` (8-bit JPEG or
+        PNG: the sRGB transfer curve, :func:`phenofuse.segment.plant.linearise_srgb`).
+    """
+
+    file_format: str = "tiff"
+    encoding: str = "linear"
+
+    def __array_finalize__(self, obj) -> None:
+        self.file_format = getattr(obj, "file_format", "tiff")
+        self.encoding = getattr(obj, "encoding", "linear")
+
+    def __array_ufunc__(self, ufunc, method, *inputs, out=None, **kwargs):
+        # Arithmetic and reductions give plain arrays and scalars: only the image itself
+        # (and its views, crops) carries the encoding.
+        plain = tuple(np.asarray(x) if isinstance(x, SensorImage) else x for x in inputs)
+        if out is None:
+            return getattr(ufunc, method)(*plain, **kwargs)
+        kwargs["out"] = tuple(np.asarray(x) if isinstance(x, SensorImage) else x for x in out)
+        getattr(ufunc, method)(*plain, **kwargs)
+        return out[0] if len(out) == 1 else out  # in place (a += 1): the arrays given
+
+
+def encoding_of(image: np.ndarray) -> str:
+    """``"srgb"`` for an 8-bit JPEG or PNG read by :func:`read_image`, else ``"linear"``."""
+    return getattr(image, "encoding", "linear")
+
+
+def image_format(path: str | Path) -> str | None:
+    """``"tiff"``, ``"png"`` or ``"jpeg"`` from the file's first bytes (None: none of them)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError:
+        return None
+    if head[:4] in _MAGIC:
+        return "tiff"
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "png"
+    if head.startswith(b"\xff\xd8\xff"):
+        return "jpeg"
+    return None
+
+
+def _png_is_linear(path: Path) -> bool:
+    """An 8-bit PNG whose ``gAMA`` chunk says 1.0 (linear); any other is sRGB."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            gamma = im.info.get("gamma")
+    except OSError:
+        return False
+    return gamma is not None and abs(float(gamma) - 1.0) < 0.05
+
+
+def _read_png_jpeg(path: Path, fmt: str) -> np.ndarray:
+    """A PNG or JPEG at its stored bit depth, colour as R, G, B (alpha dropped)."""
+    import cv2
+
+    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise ValueError("OpenCV cannot decode it")
+    if arr.ndim == 3:
+        code = cv2.COLOR_BGRA2RGB if arr.shape[2] == 4 else cv2.COLOR_BGR2RGB
+        arr = cv2.cvtColor(arr, code) if arr.shape[2] in (3, 4) else arr
+    return arr
 
 
 class InputError(Exception):
@@ -34,26 +123,27 @@ class InputError(Exception):
         self.fix = fix
 
 
-def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
-    """Read a TIFF at its native bit depth.
+def read_image(path: str | Path, sensor: str = "image") -> SensorImage:
+    """Read a TIFF, PNG or JPEG at its native bit depth.
 
     Parameters
     ----------
     path
-        TIFF file.
+        The image file (the format is read from its first bytes, not its name).
     sensor
         Sensor name, used in the error reason.
 
     Returns
     -------
-    numpy.ndarray
-        ``H x W`` or ``H x W x C`` array, dtype as stored.
+    SensorImage
+        ``H x W`` or ``H x W x C`` array, dtype as stored (colour as R, G, B; a PNG's or
+        JPEG's alpha channel dropped); ``encoding`` ``"srgb"`` for an 8-bit JPEG or PNG.
 
     Raises
     ------
     InputError
         ``missing:<sensor>`` when the file does not exist, ``unreadable:<sensor>`` when it is
-        not a readable TIFF.
+        not a readable TIFF, PNG or JPEG.
     """
     path = Path(path)
     if not path.is_file():
@@ -61,20 +151,31 @@ def read_image(path: str | Path, sensor: str = "image") -> np.ndarray:
             f"missing:{sensor}",
             f"{path}: image file not found (fix the path in captures.csv or leave the cell empty)",
         )
-    try:
-        arr = tifffile.imread(path)
-    except Exception as exc:  # tifffile raises many types for corrupt files
+    fmt = image_format(path)
+    if fmt is None:
         raise InputError(
-            f"unreadable:{sensor}", f"{path}: not a readable TIFF ({type(exc).__name__}: {exc})"
+            f"unreadable:{sensor}",
+            f"{path}: not a readable TIFF, PNG or JPEG (its first bytes are none of them)",
+        )
+    try:
+        arr = tifffile.imread(path) if fmt == "tiff" else _read_png_jpeg(path, fmt)
+    except Exception as exc:  # the readers raise many types for corrupt files
+        raise InputError(
+            f"unreadable:{sensor}",
+            f"{path}: not a readable {fmt.upper()} ({type(exc).__name__}: {exc})",
         ) from exc
     if arr.ndim < 2 or arr.size == 0:
         raise InputError(
             f"unreadable:{sensor}",
-            f"{path}: TIFF holds no image (shape {arr.shape}); corrupt file?",
+            f"{path}: {fmt.upper()} holds no image (shape {arr.shape}); corrupt file?",
         )
     if arr.ndim == 3 and arr.shape[0] in (3, 4) and arr.shape[2] not in (3, 4):
         arr = np.moveaxis(arr, 0, -1)  # planar RGB -> H x W x C
-    return arr
+    out = np.ascontiguousarray(arr).view(SensorImage)
+    out.file_format = fmt
+    srgb = fmt == "jpeg" or (fmt == "png" and arr.dtype == np.uint8 and not _png_is_linear(path))
+    out.encoding = "srgb" if srgb else "linear"
+    return out
 
 
 def read_pages(path: str | Path) -> list[np.ndarray]:
@@ -88,7 +189,15 @@ def read_pages(path: str | Path) -> list[np.ndarray]:
 
 
 def image_shape(path: str | Path) -> tuple[int, ...]:
-    """Shape of the first page of a TIFF without reading the pixels."""
+    """Shape of a TIFF's first page (as stored), or of a PNG / JPEG as :func:`read_image`
+    returns it (``H x W`` or ``H x W x 3``), without reading the pixels."""
+    if image_format(path) in ("png", "jpeg"):
+        from PIL import Image
+
+        with Image.open(path) as im:
+            w, h = im.size
+            bands = len(im.getbands())
+        return (h, w) if bands in (1, 2) else (h, w, 3)
     with tifffile.TiffFile(path) as tif:
         return tuple(tif.series[0].shape)
 
@@ -106,7 +215,9 @@ class ImageSummary:
     minimum, maximum : float or None
         Smallest and largest finite sample (None when no sample is finite).
     xmp, description : str or None
-        The XMP packet and the ImageDescription text of the first page, if any.
+        The XMP packet and the ImageDescription text of the first page, if any (TIFF).
+    file_format, encoding : str
+        As :class:`SensorImage` has them.
     """
 
     shape: tuple[int, ...]
@@ -115,11 +226,20 @@ class ImageSummary:
     maximum: float | None
     xmp: str | None = None
     description: str | None = None
+    file_format: str = "tiff"
+    encoding: str = "linear"
 
 
 def image_summary(path: str | Path) -> ImageSummary:
-    """Shape, dtype, finite value range and text metadata of a TIFF's first series
-    (reads its pixels once, keeps none)."""
+    """Shape, dtype, finite value range and text metadata of a TIFF's first series, or of a
+    PNG / JPEG as :func:`read_image` reads it (reads its pixels once, keeps none)."""
+    if image_format(path) in ("png", "jpeg"):
+        img = read_image(path)
+        arr = np.asarray(img)
+        lo, hi = (float(arr.min()), float(arr.max())) if arr.size else (None, None)
+        return ImageSummary(
+            tuple(arr.shape), arr.dtype, lo, hi, file_format=img.file_format, encoding=img.encoding
+        )
     with tifffile.TiffFile(path) as tif:
         arr = tif.series[0].asarray()
         tags = tif.pages[0].tags
@@ -133,6 +253,18 @@ def image_summary(path: str | Path) -> ImageSummary:
     lo = float(values.min()) if values.size else None
     hi = float(values.max()) if values.size else None
     return ImageSummary(tuple(arr.shape), arr.dtype, lo, hi, text["XMP"], text["ImageDescription"])
+
+
+def nonlinear_message(sensor: str, file_format: str) -> str:
+    """Why an 8-bit JPEG / PNG image is flagged (the run's qc and validate say the same)."""
+    what = "an 8-bit JPEG" if file_format == "jpeg" else "an 8-bit PNG without a linear gAMA"
+    return (
+        f"the {sensor} image is {what}, sRGB-encoded"
+        + (" and lossy" if file_format == "jpeg" else "")
+        + ": its digital numbers are not proportional to radiance, so radiometric traits "
+        "(BRF and what is computed from it) from it are not physical; the colour masks undo "
+        "the sRGB curve first"
+    )
 
 
 def _atomic_target(path: Path) -> tuple[int, str]:
@@ -237,9 +369,14 @@ def image_issues(
     -------
     list of (reason, message)
         Empty when the image looks usable. Reasons: ``black:<sensor>``,
-        ``saturated:<sensor>``, ``nonfinite:<sensor>``.
+        ``saturated:<sensor>``, ``nonfinite:<sensor>``, and ``nonlinear_jpeg:<sensor>`` /
+        ``nonlinear_png:<sensor>`` for an sRGB-encoded :class:`SensorImage` (a warning: the
+        image is used).
     """
     issues: list[tuple[str, str]] = []
+    if encoding_of(image) == "srgb":
+        fmt = getattr(image, "file_format", "jpeg")
+        issues.append((f"nonlinear_{fmt}:{sensor}", nonlinear_message(sensor, fmt)))
     arr = np.asarray(image)
     if max_dn is None:
         finite = np.isfinite(arr)

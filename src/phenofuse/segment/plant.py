@@ -1,18 +1,27 @@
-"""Plant / background masks (docs/methods/organs.md#plant-mask, #excess-red).
+"""Plant / background masks (docs/methods/organs.md#plant-mask, #excess-red, #rgb-plant-mask).
 
 * Near-infrared: vegetation is bright at 800 nm and soil dark, so the histogram of the band
   is bimodal; the threshold is the first local minimum of the (smoothed) histogram inside a
   search window given in 8-bit units (thesis: 20–60 on 8-bit images).
-* RGB: Excess Red ``ExR = 1.4 r - g`` on chromatic coordinates (r = R / (R + G + B));
-  plant pixels have ``ExR < 0.05`` (thesis Fig. 12) on *relative reflectance*: the thesis
-  divides each channel's digital numbers by the channel's response (lens transmission,
-  exposure). :func:`rgb_plant_mask` does this with the camera's ``channel_gains``. Without
-  them the raw channels carry unequal irradiance and gain (the simulator's green channel
-  collects ~20 % more daylight than red): soil's ExR falls from ~0.11 to ~0.04 and most soil
-  passes 0.05 (BBCH 32: mask 0.94 for a true 0.76). The threshold then adapts: Otsu's, when
-  the ExR histogram has a valley there. That fails once the canopy closes (heading: little
-  soil, and Otsu splits sunlit from shaded leaves, mask 0.47 for a true 0.99), so give the
-  gains.
+* RGB, green tissue: Excess Red ``ExR = 1.4 r - g`` on chromatic coordinates
+  (r = R / (R + G + B)); plant pixels have ``ExR < 0.05`` (thesis Fig. 12) on *relative
+  reflectance*: the thesis divides each channel's digital numbers by the channel's response
+  (lens transmission, exposure). :func:`rgb_plant_mask` does this with the camera's
+  ``channel_gains``. Without them the raw channels carry unequal irradiance and gain (the
+  simulator's green channel collects ~20 % more daylight than red): soil's ExR falls from
+  ~0.11 to ~0.04 and most soil passes 0.05 (BBCH 32: mask 0.94 for a true 0.76). The
+  threshold then adapts: Otsu's, when the ExR histogram has a valley there and (with
+  ``soil_blue_min``) the redder class is soil-coloured, not yellow tissue. That fails once
+  the canopy closes (heading: little soil, and Otsu splits sunlit from shaded leaves, mask
+  0.47 for a true 0.99), so give the gains.
+* RGB, all plant tissue (:func:`rgb_vegetation_mask`, the ``plant`` step without the 800-nm
+  camera): green (ExR) or yellow (senescent leaves, ears: little blue, ``b < 0.15``, since
+  chlorophyll and carotenoids absorb blue and soil does not). The rest is soil-coloured:
+  bare soil, but also ripe straw and pale ears, which have the colour of dry soil
+  (GWHD 0a97d54ae, ripening canopy: median chromaticity r, g, b = 0.415, 0.356, 0.224;
+  GWHD 0a73f8a0f, soil: 0.40, 0.34, 0.25). Soil-coloured pixels count as soil unless the
+  image shows senescent tissue; then, when they exceed ``max_unresolved`` of the image, the
+  mask is declared ambiguous (the plant ratio lies anywhere between the two bounds).
 """
 
 from __future__ import annotations
@@ -135,7 +144,7 @@ def excess_red(rgb: np.ndarray) -> np.ndarray:
     numpy.ndarray
         float32 H x W; NaN where R + G + B == 0.
     """
-    x = np.asarray(rgb, dtype=np.float32)
+    x = np.asarray(rgb, dtype=np.float32)[..., :3]  # an alpha channel is no colour
     total = x.sum(axis=2)
     with np.errstate(invalid="ignore", divide="ignore"):
         r = x[..., 0] / total
@@ -200,12 +209,76 @@ def otsu_valley(values: np.ndarray, bins: int = 128) -> tuple[float, float]:
     return float(edges[k + 1]), ratio
 
 
+def linearise_srgb(rgb: np.ndarray, full_scale: float = 255.0) -> np.ndarray:
+    """Undo the sRGB transfer curve of an 8-bit (JPEG) image (IEC 61966-2-1).
+
+    Chromaticity thresholds are defined on values proportional to reflectance; a JPEG stores
+    ``V = 1.055 L^(1/2.4) - 0.055`` (``12.92 L`` near black), which pulls every colour
+    towards grey.
+
+    Parameters
+    ----------
+    rgb
+        Encoded image (any shape), values 0..``full_scale``.
+    full_scale
+        Largest code value (255 for 8-bit).
+
+    Returns
+    -------
+    numpy.ndarray
+        float32, linear light on the same 0..``full_scale`` scale.
+    """
+    v = np.clip(np.asarray(rgb, np.float32) / np.float32(full_scale), 0.0, 1.0)
+    lin = np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+    return (lin * np.float32(full_scale)).astype(np.float32)
+
+
+def chromaticity(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chromatic coordinates ``r, g, b = R, G, B / (R + G + B)`` (float32, NaN where the sum
+    is 0)."""
+    x = np.asarray(rgb, dtype=np.float32)[..., :3]
+    total = x.sum(axis=2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r, g, b = (x[..., i] / total for i in range(3))
+    for c in (r, g, b):
+        c[total <= 0] = np.nan
+    return r, g, b
+
+
+def _exr_rule(
+    exr: np.ndarray,
+    blue: np.ndarray,
+    threshold: float,
+    adaptive: bool,
+    max_valley_ratio: float,
+    soil_blue_min: float | None,
+) -> tuple[float, str]:
+    """Threshold of ExR on digital numbers: Otsu's where the histogram has a soil/plant
+    valley (and the redder class is soil-coloured), else the fixed one."""
+    if not adaptive:
+        return float(threshold), "fixed"
+    step = max(1, int(np.sqrt(exr.size / 250_000)))
+    sample = exr[::step, ::step]
+    keep = np.isfinite(sample) & (np.abs(sample) < 1.5)
+    otsu, valley = otsu_valley(sample[keep])
+    if not (np.isfinite(otsu) and valley <= max_valley_ratio):
+        return float(threshold), "fixed"
+    if soil_blue_min is not None:
+        redder = sample[keep] > otsu
+        blue_redder = blue[::step, ::step][keep][redder]
+        if blue_redder.size and float(np.nanmedian(blue_redder)) < soil_blue_min:
+            # the valley separates green from yellow tissue, not plant from soil
+            return float(threshold), "fixed"
+    return float(otsu), "otsu"
+
+
 def rgb_plant_mask(
     rgb: np.ndarray,
     threshold: float = 0.05,
     channel_gains: Sequence[float] | None = None,
     adaptive: bool = True,
     max_valley_ratio: float = 0.7,
+    soil_blue_min: float | None = None,
 ) -> tuple[np.ndarray, float, str]:
     """Plant mask ``ExR < t`` of an RGB image (docs/methods/organs.md#excess-red).
 
@@ -224,6 +297,10 @@ def rgb_plant_mask(
         (:func:`otsu_valley`); else ``threshold``.
     max_valley_ratio
         See above (0-1).
+    soil_blue_min
+        Without gains and with ``adaptive``: Otsu's threshold is also refused when the median
+        blue share ``b`` of the redder class is below this (yellow senescent tissue, not
+        soil: the valley is then the green / yellow one). None = no such test.
 
     Returns
     -------
@@ -238,12 +315,101 @@ def rgb_plant_mask(
         exr = excess_red(relative_rgb(rgb, channel_gains))
         return np.nan_to_num(exr, nan=np.inf) < threshold, float(threshold), "relative_reflectance"
     exr = excess_red(rgb)
-    t, method = float(threshold), "fixed"
-    if adaptive:
-        step = max(1, int(np.sqrt(exr.size / 250_000)))
-        sample = exr[::step, ::step]
-        sample = sample[np.isfinite(sample) & (np.abs(sample) < 1.5)]
-        otsu, valley = otsu_valley(sample)
-        if np.isfinite(otsu) and valley <= max_valley_ratio:
-            t, method = otsu, "otsu"
+    blue = chromaticity(rgb)[2] if (adaptive and soil_blue_min is not None) else exr
+    t, method = _exr_rule(exr, blue, threshold, adaptive, max_valley_ratio, soil_blue_min)
     return np.nan_to_num(exr, nan=np.inf) < t, t, method
+
+
+@dataclass(frozen=True)
+class VegetationMask:
+    """The RGB plant mask of :func:`rgb_vegetation_mask` and what it could not resolve.
+
+    Attributes
+    ----------
+    mask : numpy.ndarray
+        Boolean ``H x W``: green or yellow tissue.
+    green : numpy.ndarray
+        Boolean ``H x W``: the Excess Red mask (``green_ratio``).
+    threshold : float
+        ExR threshold used.
+    threshold_method : str
+        ``"relative_reflectance"``, ``"otsu"`` or ``"fixed"`` (:func:`rgb_plant_mask`).
+    green_share, yellow_share, unresolved_share : float
+        Shares of the image: green; yellow (not green, ``b < yellow_blue_max``); neither
+        (soil-coloured: bare soil, ripe straw or pale ears).
+    ambiguous : bool
+        The image shows senescent tissue (``yellow_share >= senescent_min``) and more than
+        ``max_unresolved`` of it is soil-coloured: the plant ratio lies between
+        :attr:`plant_ratio_low` and :attr:`plant_ratio_high`.
+    """
+
+    mask: np.ndarray
+    green: np.ndarray
+    threshold: float
+    threshold_method: str
+    green_share: float
+    yellow_share: float
+    unresolved_share: float
+    ambiguous: bool
+
+    @property
+    def plant_ratio_low(self) -> float:
+        """Plant ratio when every soil-coloured pixel is soil."""
+        return self.green_share + self.yellow_share
+
+    @property
+    def plant_ratio_high(self) -> float:
+        """Plant ratio when every soil-coloured pixel is straw or ear."""
+        return self.green_share + self.yellow_share + self.unresolved_share
+
+
+def rgb_vegetation_mask(
+    rgb: np.ndarray,
+    threshold: float = 0.05,
+    channel_gains: Sequence[float] | None = None,
+    adaptive: bool = True,
+    max_valley_ratio: float = 0.7,
+    yellow_blue_max: float = 0.15,
+    senescent_min: float = 0.05,
+    max_unresolved: float = 0.2,
+) -> VegetationMask:
+    """Plant mask of an RGB image: green and senescent tissue (organs.md#rgb-plant-mask).
+
+    Green: :func:`rgb_plant_mask` (``ExR < t``; without gains the adaptive threshold, Otsu's
+    refused when the redder class is yellow). Yellow: not green and blue share
+    ``b = B / (R + G + B) < yellow_blue_max`` (on relative reflectance with the gains, else on
+    the digital numbers given: linearise JPEGs first, :func:`linearise_srgb`).
+
+    Parameters
+    ----------
+    rgb
+        ``H x W x 3`` image (R, G, B), linear digital numbers or reflectance.
+    threshold, channel_gains, adaptive, max_valley_ratio
+        As in :func:`rgb_plant_mask`.
+    yellow_blue_max
+        Largest blue share of yellow plant tissue; soil-coloured pixels have more.
+    senescent_min
+        Share of yellow pixels from which the image counts as showing senescent tissue.
+    max_unresolved
+        With senescent tissue: largest share of soil-coloured pixels before the mask is
+        declared ambiguous.
+
+    Returns
+    -------
+    VegetationMask
+    """
+    x = relative_rgb(rgb, channel_gains) if channel_gains is not None else rgb
+    green, t, how = rgb_plant_mask(
+        x, threshold, None, adaptive and channel_gains is None, max_valley_ratio, yellow_blue_max
+    )
+    if channel_gains is not None:
+        how = "relative_reflectance"
+    blue = chromaticity(x)[2]
+    yellow = ~green & (np.nan_to_num(blue, nan=np.inf) < yellow_blue_max)
+    mask = green | yellow
+    n = mask.size
+    g_share = float(green.sum() / n)
+    y_share = float(yellow.sum() / n)
+    u_share = 1.0 - g_share - y_share
+    ambiguous = y_share >= senescent_min and u_share > max_unresolved
+    return VegetationMask(mask, green, t, how, g_share, y_share, u_share, bool(ambiguous))
