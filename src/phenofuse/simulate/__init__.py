@@ -1,8 +1,9 @@
-"""The digital twin: synthetic campaigns of the thesis rig over wheat, with ground truth.
+"""The digital twin: synthetic campaigns of the thesis rig (or another simulated rig, ``rig=``)
+over wheat, with ground truth.
 
 Public API
 ----------
-simulate_campaign(out_dir, preset="small", seed=0, **overrides) -> Path
+simulate_campaign(out_dir, preset="small", seed=0, rig="thesis", **overrides) -> Path
     Write a campaign folder (data contract of docs/data-format.md) plus ``truth/``; returns the path
     of ``campaign.toml``.
 simulate_capture(stage_bbch=65, cloudiness=0, resolution_scale=0.25, seed=0, ...)

@@ -20,7 +20,7 @@ from phenofuse.simulate.crop import crop_state, date_of_stage, tt_from_bbch
 from phenofuse.simulate.light import light_at
 from phenofuse.simulate.params import SimulationParams
 from phenofuse.simulate.render import ThermalInputs
-from phenofuse.simulate.rig import thesis_rig
+from phenofuse.simulate.rig import rig_config
 from phenofuse.simulate.scene import build_scene
 
 
@@ -42,8 +42,9 @@ def simulate_capture(
     correspondence: bool = True,
     kind: str = "canopy",
     panel_distance_m: float = 1.0,
+    rig: str | None = None,
 ) -> CaptureResult:
-    """Simulate one canopy capture of the thesis rig.
+    """Simulate one canopy (or panel) capture of a simulated rig (the thesis rig by default).
 
     Parameters
     ----------
@@ -61,7 +62,7 @@ def simulate_capture(
     when
         Time-zone-aware capture time (default: 12:30 local time on the stage's date).
     sensors
-        Subset of sensors to render (default all nine).
+        Subset of sensors to render (default every camera of the rig).
     air_temperature_c, relative_humidity_pct, wind_speed_m_s
         Weather at the capture.
     water_stress
@@ -77,6 +78,10 @@ def simulate_capture(
         ``panel_distance_m`` below the cameras over bare soil; organ code 5 in the labels).
     panel_distance_m
         Distance of the panel plane from the cameras (m).
+    rig
+        Rig name (:data:`phenofuse.simulate.rig.RIGS`): ``thesis``, ``micasense``,
+        ``rgb_pair``, ``rgb``, ``no_ils``, ``thermal_rgb``; None = ``params.rig.name``
+        (default ``thesis``). The scene covers that rig's footprint.
 
     Returns
     -------
@@ -86,7 +91,9 @@ def simulate_capture(
     p = (params or SimulationParams()).model_copy(deep=True)
     p.sensor.resolution_scale = resolution_scale
     camp = p.campaign
-    rig = thesis_rig(
+    rig_name = p.rig.name if rig is None else rig
+    rig = rig_config(
+        rig_name,
         resolution_scale,
         rgb_scale=p.sensor.rgb_resolution_scale,
         distortion_k1=p.sensor.distortion_k1 if p.sensor.distortion else 0.0,
@@ -109,7 +116,7 @@ def simulate_capture(
         p.light.precipitable_water_cm,
         p.light.ozone_atm_cm,
     )
-    extent = scene_extent(thesis_rig(1.0), p.scene.camera_height_m, p.scene.margin_m)
+    extent = scene_extent(rig_config(rig_name, 1.0), p.scene.camera_height_m, p.scene.margin_m)
     if kind == "panel":
         from phenofuse.simulate import targets as tg
 

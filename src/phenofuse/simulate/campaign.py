@@ -16,6 +16,7 @@ import tomli_w
 from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
 from phenofuse.io.tables import PLOT_COLUMNS, PLOT_OPTIONAL, WEATHER_COLUMNS, manifest_columns
 from phenofuse.meteo import sun_positions
+from phenofuse.simulate import rig as sim_rig
 from phenofuse.simulate import targets as tg
 from phenofuse.simulate.acquire import CaptureResult, render_rig, scene_extent
 from phenofuse.simulate.crop import (
@@ -29,7 +30,6 @@ from phenofuse.simulate.crop import (
 from phenofuse.simulate.light import light_at
 from phenofuse.simulate.params import SimulationParams
 from phenofuse.simulate.render import ThermalInputs
-from phenofuse.simulate.rig import thesis_rig_dict
 from phenofuse.simulate.scene import build_scene
 from phenofuse.simulate.spectra import WAVELENGTHS
 from phenofuse.simulate.truth import write_capture_truth
@@ -73,9 +73,12 @@ def preset_params(preset: str, seed: int = 0) -> SimulationParams:
 
 def _apply_overrides(p: SimulationParams, overrides: dict) -> SimulationParams:
     """Apply ``section__field=value`` or plain ``field=value`` overrides (searched in every
-    section)."""
+    section); ``rig="NAME"`` chooses the rig (``rig__name``)."""
     data = p.model_dump()
     for key, value in overrides.items():
+        if key == "rig" and isinstance(value, str):  # rig="micasense" = rig__name
+            data["rig"]["name"] = value
+            continue
         if "__" in key:
             sec, fld = key.split("__", 1)
             data[sec][fld] = value
@@ -172,7 +175,7 @@ def _write_ils(path: Path, spectrum: np.ndarray) -> None:
 
 
 def simulate_campaign(
-    out_dir: str | Path, preset: str = "small", seed: int = 0, **overrides
+    out_dir: str | Path, preset: str = "small", seed: int = 0, rig: str = "thesis", **overrides
 ) -> Path:
     """Simulate a campaign folder and its ground truth.
 
@@ -186,6 +189,9 @@ def simulate_campaign(
         ``"calibration"`` (chessboards, heated-disk target, panel exposure series).
     seed
         Seed of every random draw.
+    rig
+        Rig taking the images (:data:`phenofuse.simulate.rig.RIGS`): ``thesis``,
+        ``micasense``, ``rgb_pair``, ``rgb``, ``no_ils``, ``thermal_rgb``.
     **overrides
         Any :class:`~phenofuse.simulate.params.SimulationParams` field, by name
         (``resolution_scale=0.5``) or as ``section__field`` (``campaign__blocks=2``).
@@ -197,8 +203,12 @@ def simulate_campaign(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    p = _apply_overrides(preset_params(preset, seed), overrides)
+    p = _apply_overrides(preset_params(preset, seed), {"rig": rig, **overrides})
     if preset == "calibration":
+        if p.rig.name != "thesis":
+            raise ValueError(
+                f"the calibration preset renders the thesis rig only, not {p.rig.name!r}"
+            )
         from phenofuse.simulate.calibration import write_calibration_set
 
         return write_calibration_set(out, p)
@@ -206,7 +216,9 @@ def simulate_campaign(
 
 
 def _rig(p: SimulationParams) -> dict:
-    return thesis_rig_dict(
+    """``rig.toml`` content of the campaign's rig at its resolution."""
+    return sim_rig.rig_dict(
+        p.rig.name,
         p.sensor.resolution_scale,
         rgb_scale=p.sensor.rgb_resolution_scale,
         distortion_k1=p.sensor.distortion_k1 if p.sensor.distortion else 0.0,
@@ -278,7 +290,8 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
             )
     pd.DataFrame(plots)[list(SIM_PLOT_COLUMNS)].to_csv(out / "plots.csv", index=False)
 
-    extent = scene_extent(thesis_rig_dict_full(), p.scene.camera_height_m, p.scene.margin_m)
+    extent = scene_extent(full_rig(p.rig.name), p.scene.camera_height_m, p.scene.margin_m)
+    has_ils = sim_rig.rig_has_ils(p.rig.name)
     capture_rows, truth_rows, ref_rows, crop_rows = [], [], [], []
     rng_date = np.random.default_rng([p.seed, 3])
     miscal = {
@@ -390,7 +403,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 row[s] = f"images/{day.isoformat()}/{cid}_{s}.tif"
             for s in sensors:
                 row[f"exposure_{s}"] = "" if cap.exposures[s] is None else f"{cap.exposures[s]:.6f}"
-            row["ils"] = f"ils/{day.isoformat()}/{cid}.csv"
+            row["ils"] = f"ils/{day.isoformat()}/{cid}.csv" if has_ils else ""
             capture_rows.append(row)
             base = {
                 "capture_id": cid,
@@ -398,7 +411,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 "kind": kind,
                 "time": row["time"],
                 "date": day.isoformat(),
-                "ils_miscalibration": miscal[day.isoformat()],
+                "ils_miscalibration": miscal[day.isoformat()] if has_ils else None,
                 "soil_moisture": moisture,
             }
             # files are written on a background thread while the next capture renders;
@@ -454,8 +467,9 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
             {
                 "seed": p.seed,
                 "params": p.model_dump(),
+                "rig": p.rig.name,
                 "dates": [d.isoformat() for d in days],
-                "ils_miscalibration": miscal,
+                "ils_miscalibration": miscal if has_ils else {},
                 "scene_extent_m": list(extent),
             },
             indent=1,
@@ -476,10 +490,12 @@ def _store_capture(
     correspondence: bool,
     base: dict,
 ) -> dict:
-    """Write a capture's images, ILS file and truth folder; return its truth-table row."""
+    """Write a capture's images, ILS file (rigs with the spectrometer) and truth folder;
+    return its truth-table row."""
     for s in sensors:
         _write_image(out / row[s], cap.images[s])
-    _write_ils(out / row["ils"], ils_spectrum)
+    if row["ils"]:
+        _write_ils(out / row["ils"], ils_spectrum)
     sc_ = write_capture_truth(cap, out / "truth" / row["capture_id"], correspondence=correspondence)
     flat = dict(base)
     for key, val in sc_.items():
@@ -496,9 +512,9 @@ def _store_capture(
     return flat
 
 
-def thesis_rig_dict_full() -> RigConfig:
-    """Full-resolution rig (the scene footprint does not depend on the resolution)."""
-    return RigConfig.model_validate(thesis_rig_dict(1.0))
+def full_rig(name: str = "thesis") -> RigConfig:
+    """A rig at full resolution (the scene footprint does not depend on the resolution)."""
+    return RigConfig.model_validate(sim_rig.rig_dict(name, 1.0))
 
 
 def _nearest_weather(wday: pd.DataFrame, when: pd.Timestamp) -> pd.Series:

@@ -7,7 +7,7 @@ and trials (docs/methods/README.md#the-thesis-rig) where the thesis gives a valu
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from phenofuse.params.base import Section, field
 
@@ -168,6 +168,26 @@ class SensorParams(Section):
     )
 
 
+class RigParams(Section):
+    """``[rig]``: which simulated rig takes the images (:data:`phenofuse.simulate.rig.RIGS`)."""
+
+    name: str = field(
+        "thesis",
+        description="Rig: 'thesis' (RGB pair, six bands 490-900 nm, thermal, spectrometer), "
+        "'micasense' (5-band RedEdge-like array, master 840 nm), 'rgb_pair', 'rgb', "
+        "'no_ils' (thesis rig without spectrometer), 'thermal_rgb' (one RGB + thermal)",
+    )
+
+    @field_validator("name")
+    @classmethod
+    def _known(cls, value: str) -> str:
+        from phenofuse.simulate.rig import RIGS
+
+        if value not in RIGS:
+            raise ValueError(f"unknown rig {value!r}: choose {', '.join(RIGS)}")
+        return value
+
+
 class CampaignParams(Section):
     """Which plots, dates and captures a campaign holds."""
 
@@ -263,6 +283,7 @@ class SimulationParams(Section):
     """Everything the simulator needs; ``simulate_campaign(**overrides)`` edits it."""
 
     seed: int = field(0, description="Seed of every random draw")
+    rig: RigParams = Field(default_factory=RigParams)
     scene: SceneParams = Field(default_factory=SceneParams)
     light: LightParams = Field(default_factory=LightParams)
     sensor: SensorParams = Field(default_factory=SensorParams)

@@ -108,9 +108,29 @@ def _median(x: np.ndarray) -> float | None:
     return float(np.median(x)) if x.size else None
 
 
+#: Spectral roles of the truth indices: (wanted centre nm, window nm). A role takes the
+#: rig's band nearest the wanted centre inside the window (thesis rig: 800, 680, 720 nm;
+#: MicaSense-like: 840, 668, 717 nm); NDVI = (nir - red) / (nir + red),
+#: NDRE = (nir - red_edge) / (nir + red_edge), CIrededge = nir / red_edge - 1.
+INDEX_ROLES = {
+    "nir": (800.0, (760.0, 900.0)),
+    "red": (680.0, (640.0, 700.0)),
+    "red_edge": (720.0, (700.0, 745.0)),
+}
+
+
+def role_band(bands_nm: list[float], role: str) -> float | None:
+    """Band centre (nm) of a spectral role (:data:`INDEX_ROLES`) among ``bands_nm``: the one
+    nearest the role's centre inside its window, None when none lies inside."""
+    centre, (lo, hi) = INDEX_ROLES[role]
+    inside = [b for b in bands_nm if lo <= b <= hi]
+    return min(inside, key=lambda b: abs(b - centre)) if inside else None
+
+
 def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
-    """Per-capture truth scalars (ratios, heights, leaf angles, BRF and indices per organ,
-    ear count and density, CWSI inputs) in the master frame."""
+    """Per-capture truth scalars (ratios, heights, leaf angles, BRF per band and organ,
+    indices per organ at the rig's NIR / red / red-edge bands, ear count and density, CWSI
+    inputs) in the master frame (the reference camera of a rig without a master)."""
     rig = cap.rig
     m = cap.renders[master]
     H = cap.scene.camera_height
@@ -178,19 +198,20 @@ def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
         r = cap.renders[name]
         brf[str(band)] = {o: _median(r.reflectance[..., 0][f(r)]) for o, f in organs.items()}
     out["brf"] = brf
+    roles = {role: role_band([float(b) for b in brf], role) for role in INDEX_ROLES}
+    out["index_bands_nm"] = roles
     idx = {}
     for o in organs:
-        try:
-            r800, r680, r720 = brf["800"][o], brf["680"][o], brf["720"][o]
-        except KeyError:
+        if None in roles.values():  # a rig without NIR, red and red-edge bands
             break
-        if None in (r800, r680, r720):
+        nir, red, edge = (brf[f"{roles[r]:g}"][o] for r in ("nir", "red", "red_edge"))
+        if None in (nir, red, edge):
             idx[o] = None
             continue
         idx[o] = {
-            "ndvi": (r800 - r680) / (r800 + r680),
-            "ndre": (r800 - r720) / (r800 + r720),
-            "cirededge": r800 / r720 - 1,
+            "ndvi": (nir - red) / (nir + red),
+            "ndre": (nir - edge) / (nir + edge),
+            "cirededge": nir / edge - 1,
         }
     out["indices"] = idx
 

@@ -87,6 +87,16 @@ def organs_step(ctx: StepContext) -> StepOutput:
     elif ctx.has_product("plant"):
         plant = ctx.product("plant").astype(bool)
         labels = plant.astype(np.uint8)
+        if not ctx.has_product("brf"):
+            out.qc.append(
+                Qc(
+                    "no_brf:damage_ratio",
+                    "no reflectance (BRF) for this capture: no damage_ratio and no sunny / "
+                    "shady leaves (they need the multispectral master's red and NIR bands); "
+                    "labels from the plant step's mask",
+                    "info",
+                )
+            )
         method = ctx.upstream_meta.get("plant", {}).get("method", "plant_step_mask")
         rgb = ctx.rig.rgb_camera()
         if ears is None and rgb is not None and ctx.has_product(f"{rgb}/ears"):
