@@ -260,3 +260,41 @@ def test_bspline_working_resolution(capture):
     # (1-2 mm at this scale), which 1.5 mm is meant to catch
     assert e_bs < 1.5, (e_bs, e_dd)
     assert e_bs < 0.2 * e_dd, (e_bs, e_dd)
+
+
+def test_implausible_offset_of_a_slave_without_pose_names_the_pose_command():
+    """A rig built by hand gives its slaves no pose: the DDTM then expects no parallax, a
+    correct SIFT refinement of the ~11 px parallax is rejected, and the reason says why and
+    what to run. The same images with the slave's true pose pass without the hint."""
+    import cv2
+
+    from phenofuse.geometry import PinholeCamera, rig_cameras
+    from phenofuse.register.qa import missing_pose_hint
+    from phenofuse.simulate.rig import thesis_rig
+
+    cams = rig_cameras(thesis_rig(0.25))
+    master, slave = cams["ms800"], cams["ms550"]  # ms550: 35 mm beside the master
+    assert missing_pose_hint("ms550", slave, master) == ""
+    assert missing_pose_hint("ms800", master, master) == ""
+    unknown = PinholeCamera(
+        "ms550", slave.width, slave.height, slave.K, slave.dist, np.eye(3), np.zeros(3)
+    )
+    # a textured plane 1.45 m away, seen by the slave through its true pose
+    rng = np.random.default_rng(0)
+    tex = cv2.GaussianBlur(
+        rng.random((master.height, master.width)).astype(np.float32), (0, 0), 1.5
+    )
+    d = 1.45
+    H = geometric_ddtm(slave, master, d)
+    img = cv2.warpPerspective(tex, H, (slave.width, slave.height), flags=cv2.WARP_INVERSE_MAP)
+    p = RegistrationParams()
+    ok = register_slave(tex, img, master, slave, ["sift", "ddtm"], p, d, name="ms550")
+    assert ok.method == "sift" and ok.qc == ""
+    r = register_slave(tex, img, master, unknown, ["sift", "ddtm"], p, d, name="ms550")
+    assert r.method == "ddtm"
+    reason = r.attempts[0].reason
+    assert reason.startswith("implausible: deviation from DDTM"), reason
+    assert "rig.toml gives ms550 no pose (position_mm = [0, 0, 0])" in reason
+    assert "phenofuse calibrate poses" in reason and "[registration.plausibility]" in reason
+    # in the QC record the hint comes once, after the rejected methods
+    assert r.qc.startswith("fallback: sift: implausible:") and r.qc.count("no pose") == 1

@@ -286,6 +286,28 @@ def scene_depth_range(
     return min(float(depth_range_m[0]), d), max(float(depth_range_m[1]), d)
 
 
+def missing_pose_hint(name: str, slave_camera: PinholeCamera, master_camera: PinholeCamera) -> str:
+    """What to append to an "implausible" rejection when ``rig.toml`` gives the slave no pose.
+
+    A slave centred on the master (``position_mm = [0, 0, 0]``, the default of a rig built
+    by hand) has no parallax in the DDTM expected from the poses, so a correct refinement
+    of its 10-30 px offset looks implausible. Returns ``""`` when the slave has a position
+    (or is the master), else ``"; rig.toml gives NAME no pose (...): run 'phenofuse
+    calibrate poses ...' or ..."`` (leading ``"; "``, so it can be appended to a reason).
+    """
+    if name == master_camera.name or not np.array_equal(slave_camera.C, master_camera.C):
+        return ""
+    rot = "" if np.allclose(slave_camera.R, master_camera.R) else ", a rotation only"
+    return (
+        f"; rig.toml gives {name} no pose (position_mm = [0, 0, 0]{rot}), so the "
+        f"parallax of a camera beside the master is missing: run 'phenofuse calibrate poses "
+        f"TARGET_IMAGES --target disks --rig rig.toml' (or 'phenofuse calibrate poses "
+        f"--from-captures captures.csv --rig rig.toml'), give a target-calibrated DDTM "
+        f"('phenofuse calibrate ddtm'), or raise [registration.plausibility] "
+        f"max_deviation_mm"
+    )
+
+
 def ddtm_family(
     ddtm_at: Callable[[float], np.ndarray], near_far: tuple[float, float], n: int = 13
 ) -> list[np.ndarray]:

@@ -245,6 +245,10 @@ def register_slave(
     if depth_range_m is None and depth is not None and np.any(np.isfinite(depth)):
         depth_range_m = qa.depth_range(depth, pq)
     tol = qa.deviation_tolerance(slave_camera, master_camera, distance_m, pq, depth_range_m)
+    # a slave without a pose: the depth warp always goes through the poses, the DDTM
+    # expectation unless a target-calibrated DDTM is given
+    depth_hint = qa.missing_pose_hint(name, slave_camera, master_camera)
+    ddtm_hint = depth_hint if ddtm is None else ""
     family = qa.ddtm_family(
         lambda z: _ddtm(slave_camera, master_camera, z, ddtm),
         qa.scene_depth_range(distance_m, pq, depth_range_m),
@@ -287,7 +291,7 @@ def register_slave(
             )
             verdict = qa.field_plausibility(out.metrics, pq, tol)
             if not verdict.ok:
-                raise RegistrationError(f"implausible: {verdict.reason}")
+                raise RegistrationError(f"implausible: {verdict.reason}{ddtm_hint}")
             return out, verdict.metrics
         elif method == "depth":
             if depth is None:
@@ -337,7 +341,7 @@ def register_slave(
             if not med_mm <= tol.mm:
                 raise RegistrationError(
                     f"implausible: depth map departs {med_mm:.1f} mm ({med:.1f} px) from DDTM "
-                    f"> {tol.mm:.1f} mm"
+                    f"> {tol.mm:.1f} mm{depth_hint}"
                 )
             return out, {
                 "median_departure_px": med,
@@ -350,7 +354,7 @@ def register_slave(
             out.transform.H, H_ddtm, slave_wh, pq, tol, shape, family
         )
         if not verdict.ok:
-            raise RegistrationError(f"implausible: {verdict.reason}")
+            raise RegistrationError(f"implausible: {verdict.reason}{ddtm_hint}")
         return out, verdict.metrics
 
     chosen: MethodOutput | None = None
@@ -384,7 +388,12 @@ def register_slave(
     failed = [a for a in attempts if not a.ok and not a.reason.startswith("skipped")]
     qc = ""
     if failed and chosen_method != methods[0]:
-        qc = "fallback: " + "; ".join(f"{a.method}: {a.reason}" for a in failed)
+        qc = "fallback: " + "; ".join(
+            f"{a.method}: {a.reason.replace(depth_hint, '') if depth_hint else a.reason}"
+            for a in failed
+        )
+        if depth_hint and any(depth_hint in a.reason for a in failed):
+            qc += depth_hint  # once, not after every rejected method
     return SlaveRegistration(
         name,
         chosen_method,
