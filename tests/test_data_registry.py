@@ -58,4 +58,4 @@ def test_resolver(data_resolver, monkeypatch, tmp_path, data_registry):
     (tmp_path / first).mkdir()
     assert data_resolver() == (tmp_path, f"PHENOFUSE_TEST_DATA={tmp_path}")
     monkeypatch.delenv("PHENOFUSE_TEST_DATA")
-    assert data_resolver()[1].endswith("(PHENOFUSE_TEST_DATA unset)")
+    assert "(PHENOFUSE_TEST_DATA unset)" in data_resolver()[1]  # the default, found or not
