@@ -511,3 +511,114 @@ def test_a_retired_rig_key_says_what_replaced_it(tmp_path):
     report = validate_campaign(tmp_path / "tiny" / "campaign.toml", check_images=False)
     (p,) = [p for p in report.warnings if p.where == "stereo.calibration"]
     assert "calibrate stereo" in p.message and p.fix.startswith("remove the key")
+
+
+# --------------------------------------------------------------------------------------
+# Real rigs: RGB rule without gains, PNG / JPEG images, ILS coverage
+# --------------------------------------------------------------------------------------
+
+
+def _write_ils(path: Path, lo: float, hi: float) -> None:
+    wl = np.arange(lo, hi + 0.5, 1.0)
+    rows = "\n".join(f"{w:.1f},{0.9:.4f}" for w in wl)
+    path.write_text("wavelength_nm,irradiance_w_m2_nm\n" + rows + "\n")
+
+
+def _rgb_to_jpeg(campaign: Path, camera: str = "rgb_left") -> None:
+    """The camera's images as 8-bit JPEGs (as a consumer camera writes them)."""
+    import cv2
+
+    csv = campaign.parent / "captures.csv"
+    for img in _images(campaign, camera):
+        data = tifffile.imread(img).astype(np.float64)
+        eight = np.clip(data / 4095 * 255, 0, 255).astype(np.uint8)
+        assert cv2.imwrite(
+            str(img.with_suffix(".jpg")), eight[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95]
+        )
+        img.unlink()
+        _edit(csv, f"images/{img.name}", f"images/{img.stem}.jpg")
+    _edit_rig(campaign, camera, bit_depth=8)
+
+
+def test_channel_gains_warning_states_the_rule_the_run_applies(campaign):
+    from phenofuse.config import PlantMaskParams
+
+    _edit_rig(campaign, "rgb_left", channel_gains=None)
+    (p,) = [p for p in validate_campaign(campaign).warnings if p.where.endswith("channel_gains")]
+    rule = PlantMaskParams().rgb_rule(False)
+    assert rule in p.message and "Otsu" in rule and "else below the fixed 0.05" in rule
+    # a [plant] table changes the rule, and validate's sentence with it
+    campaign.write_text(campaign.read_text() + "\n[plant]\nexr_threshold = 0.03\n")
+    (p,) = [p for p in validate_campaign(campaign).warnings if p.where.endswith("channel_gains")]
+    assert "fixed 0.03" in p.message
+
+
+def test_jpeg_images_are_accepted_and_flagged_nonlinear(campaign):
+    _rgb_to_jpeg(campaign)
+    report = validate_campaign(campaign)
+    assert report.ok, [str(p) for p in report.errors]
+    assert not [p for p in report.problems if "readable" in p.message]
+    hit = _need(report, "rig.toml", "cameras.rgb_left", "8-bit JPEG", "warning")
+    assert "sRGB" in hit.message and "not physical" in hit.message
+    # a JPEG in a column that is not a camera is recognised as images
+    csv = campaign.parent / "captures.csv"
+    _edit(csv, "rgb_left,", "rgb_leftt,")
+    _need(validate_campaign(campaign), "captures.csv", "column 'rgb_leftt'", "holds image paths")
+
+
+def test_ils_records_short_of_the_cloudiness_range_are_a_warning(campaign):
+    _write_ils(campaign.parent / "images" / "ils.csv", 464, 861)  # every capture's record
+    report = validate_campaign(campaign)
+    assert report.ok
+    hit = _need(report, "rig.toml", "ils.range_nm", "cover 464-861 nm", "warning")
+    assert "all 4 sampled" in hit.message and "ASTM G173-03" in hit.message
+    assert "under half" in hit.message and "ils_coverage:cloudiness" in hit.message
+    assert not [p for p in report.problems if "band needs" in p.message]  # 795-805 covered
+
+
+def test_ils_record_short_of_a_band_is_a_row_warning(campaign):
+    short = campaign.parent / "images" / "ils_short.csv"
+    _write_ils(short, 350, 700)  # misses the 800 nm band
+    _edit(
+        campaign.parent / "captures.csv",
+        "0.001,images/ils.csv\nC003",
+        "0.001,images/ils_short.csv\nC003",
+    )
+    report = validate_campaign(campaign)
+    hit = _need(report, "captures.csv", "line 3, column 'ils'", "ms800 band needs 795-805 nm")
+    assert hit.severity == "warning" and "ils_range:ms800" in hit.message
+    assert "350-700 nm" in hit.message and "795-805" in hit.fix
+    assert _find(report, "rig.toml", "cameras.ms800.band_nm", "band needs") is None
+
+
+def test_run_reports_what_validate_announced(campaign):
+    """One run of the tiny campaign with a 464-861 nm ILS record and an RGB camera without
+    gains: the run's qc says what validate said (the same rule, the same coverage)."""
+    from phenofuse.config import PlantMaskParams
+    from phenofuse.pipeline.runner import run_campaign
+
+    _write_ils(campaign.parent / "images" / "ils.csv", 464, 861)
+    _edit_rig(campaign, "rgb_left", channel_gains=None)
+    _rgb_to_jpeg(campaign)
+    res = run_campaign(campaign, workers=1, progress=False, report=False, only=["plant", "brf"])
+    (first,) = [r for r in res.results if r.capture_id == "C001"]
+    qc = {q["reason"]: q for q in first.qc}
+    assert PlantMaskParams().rgb_rule(False) in qc["exr_on_digital_numbers:rgb_left"]["message"]
+    assert "not physical" in qc["nonlinear_jpeg:rgb_left"]["message"]
+    assert "share 0.714" in qc["ils_coverage:cloudiness"]["message"]
+    traits = {t["trait"]: t for t in first.traits}
+    assert "scaled_astm_g173_share=0.714" in traits["cloudiness_index"]["method"]
+    assert "srgb_linearised" in traits["green_ratio"]["method"]
+
+
+def test_band_overrides_must_name_a_band_of_the_rig(tmp_path):
+    campaign = tiny_campaign(tmp_path / "c", n_captures=1, n_plots=1, seed=1)  # 800 nm only
+    campaign.write_text(
+        campaign.read_text() + "\n[traits]\nbands = { nir = 840 }\n[organs]\nred_band_nm = 668\n"
+    )
+    report = validate_campaign(campaign, check_images=False)
+    where = {p.where: p for p in report.problems}
+    assert (
+        where["traits.bands.nir"].severity == "error" and "800" in where["traits.bands.nir"].message
+    )
+    assert where["organs.red_band_nm"].severity == "error"

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import tifffile
 
 from phenofuse.config import CameraConfig, CampaignConfig, RigConfig, SiteConfig
 from phenofuse.io.images import InputError, read_image
 from phenofuse.io.spectra import Spectrum, SpectrumError, read_ils_spectrum
-from phenofuse.io.tables import parse_float, parse_time, read_table
+from phenofuse.io.tables import GAIN_PREFIX, parse_float, parse_gain, parse_time, read_table
 from phenofuse.meteo import sun_position
 
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -55,6 +56,9 @@ class Capture:
         Sensor name -> image path, for the sensors present.
     exposures : dict
         Sensor name -> exposure time (s) where given.
+    gains : dict
+        Sensor name -> sensor gain (dimensionless, ``gain_<sensor>``) where given; the others
+        are 1 (:meth:`gain`).
     ils_path : Path or None
         Incident-light spectrum CSV.
     site : SiteConfig or None
@@ -75,6 +79,7 @@ class Capture:
     site: SiteConfig | None = None
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
     line: int = 0
+    gains: dict[str, float] = field(default_factory=dict)
     _loaded: dict[str, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def __getstate__(self) -> dict:
@@ -138,6 +143,34 @@ class Capture:
             )
         return self.exposures[sensor]
 
+    def gain(self, sensor: str) -> float:
+        """Sensor gain of this capture (dimensionless; 1 when ``gain_<sensor>`` is absent or
+        empty): the DN are divided by it before the response curve
+        (docs/methods/radiometry.md#camera-model)."""
+        return self.gains.get(sensor, 1.0)
+
+    def black_level(self, sensor: str) -> float:
+        """Black level recorded in the sensor image's own metadata (DN): the mean of its TIFF
+        ``BlackLevel`` tag (50714, DNG; MicaSense writes one value per Bayer cell).
+
+        Raises
+        ------
+        InputError
+            ``absent:<sensor>``; ``no_black_level:<sensor>`` when the image has no such tag
+            (rig.toml says ``black_level = "metadata"``).
+        """
+        if sensor not in self.images:
+            raise InputError(f"absent:{sensor}", f"capture {self.capture_id} has no {sensor} image")
+        path = self.images[sensor]
+        value = read_black_level(path)
+        if value is None:
+            raise InputError(
+                f"no_black_level:{sensor}",
+                f'{path}: no BlackLevel tag, but rig.toml says black_level = "metadata" for '
+                f"{sensor}",
+            )
+        return value
+
     def ils(self) -> Spectrum:
         """Incident-light spectrum (wavelength in nm, irradiance in W m-2 nm-1).
 
@@ -162,6 +195,20 @@ class Capture:
             self.time, self.site.latitude, self.site.longitude, self.site.elevation_m
         )
         return SunPosition(zenith, azimuth)
+
+
+def read_black_level(path: str | Path) -> float | None:
+    """Mean of the TIFF ``BlackLevel`` tag (50714) of an image's first page (DN), or None
+    when the file has no such tag or is not a readable TIFF."""
+    try:
+        with tifffile.TiffFile(path) as tif:
+            tag = tif.pages[0].tags.get(50714)
+            if tag is None:
+                return None
+            value = np.asarray(tag.value, dtype=np.float64).ravel()
+    except (OSError, ValueError, tifffile.TiffFileError):
+        return None
+    return float(value.mean()) if value.size else None
 
 
 @dataclass(frozen=True)
@@ -313,13 +360,23 @@ def parse_manifest(
                     )
                 else:
                     exposures[s] = e
+        gains: dict[str, float] = {}
+        for s in sensors:
+            gcol = f"{GAIN_PREFIX}{s}"
+            if gcol in df.columns and row.get(gcol, ""):
+                try:
+                    gains[s] = parse_gain(row[gcol])
+                except ValueError as exc:
+                    issue(gcol, f"manifest:gain:{s}", f"{exc}; gain 1 used", False)
         ils_cell = row.get("ils", "")
         ils = None
         if ils_cell:
             p = Path(ils_cell).expanduser()
             ils = p if p.is_absolute() else base / p
         captures.append(
-            Capture(cid, plot, t, kind, images, exposures, ils, site, dict(rig.cameras), line)
+            Capture(
+                cid, plot, t, kind, images, exposures, ils, site, dict(rig.cameras), line, gains
+            )
         )
     return captures, issues
 

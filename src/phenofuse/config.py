@@ -160,6 +160,58 @@ class CameraConfig(Section):
         min_length=3,
         max_length=3,
     )
+    # Camera model: raw DN -> the DN of the response curve (docs/methods/radiometry.md#camera-model)
+    black_level: float | Literal["metadata"] = field(
+        0.0,
+        description="Black level (dark offset) subtracted from every raw DN before the "
+        "response curve; 'metadata' = the BlackLevel TIFF tag of each image (MicaSense, DNG)",
+        unit="DN",
+    )
+    dark_current_dn_s: float = field(
+        0.0,
+        description="Dark signal per second of exposure, subtracted with the black level: "
+        "DN - black_level - dark_current_dn_s * t",
+        unit="DN s-1",
+        ge=0,
+    )
+    vignetting_polynomial: list[float] | None = field(
+        None,
+        description="Radial vignetting: relative sensitivity v(r) = 1 + sum(k_i * r^i, "
+        "i = 1..n), r the distance to vignetting_center_px (MicaSense VignettingPolynomial "
+        "k_1..k_6); the DN is divided by v. None = no radial vignetting",
+        unit="px^-i",
+        min_length=1,
+    )
+    vignetting_center_px: list[float] | None = field(
+        None,
+        description="Centre (x, y) of vignetting_polynomial; None = the principal point",
+        unit="px",
+        min_length=2,
+        max_length=2,
+    )
+    flat_field: str | None = field(
+        None,
+        description="TIFF of the camera's relative sensitivity, same size as its images (e.g. "
+        "the dark-subtracted mean image of a uniform, evenly lit target), relative to "
+        "rig.toml; normalised to 1 at the image centre; the DN is divided by it. Exclusive "
+        "with vignetting_polynomial",
+    )
+    row_gradient: list[float] | None = field(
+        None,
+        description="Row gradient (a2, a3) of a rolling shutter as MicaSense gives it "
+        "(RadiometricCalibration[1:3]): row y's relative sensitivity is 1 + a2 * y / t - "
+        "a3 * y, t the exposure (a2 in s px-1, a3 in px-1); None = none",
+        unit="s px-1, px-1",
+        min_length=2,
+        max_length=2,
+    )
+    saturation_dn: float | None = field(
+        None,
+        description="Raw DN at which the sensor saturates; None = 2^bit_depth - 1 (12-bit "
+        "data left-justified in 16 bits saturate at 65520)",
+        unit="DN",
+        gt=0,
+    )
 
     @field_validator("distortion")
     @classmethod
@@ -184,7 +236,46 @@ class CameraConfig(Section):
                 raise ValueError("channel_gains is for rgb cameras only")
             if min(self.channel_gains) <= 0:
                 raise ValueError(f"channel_gains must be > 0, got {self.channel_gains}")
+        self._camera_model_rules()
         return self
+
+    def _camera_model_rules(self) -> None:
+        """The DN model (black level, dark current, vignetting, row gradient)."""
+        modelled = (
+            self.black_level != 0.0
+            or self.dark_current_dn_s
+            or self.vignetting_polynomial is not None
+            or self.flat_field
+            or self.row_gradient is not None
+            or self.saturation_dn is not None
+        )
+        if self.kind == "thermal" and modelled:
+            raise ValueError(
+                "black_level, dark_current_dn_s, vignetting, row_gradient and saturation_dn "
+                "are for cameras of raw digital numbers, not thermal (°C) cameras"
+            )
+        if isinstance(self.black_level, float) and not (
+            math.isfinite(self.black_level) and self.black_level >= 0
+        ):
+            raise ValueError(f"black_level must be >= 0 DN or 'metadata', got {self.black_level}")
+        if self.vignetting_polynomial is not None and self.flat_field:
+            raise ValueError(
+                "give either vignetting_polynomial (radial model) or flat_field (image), not both"
+            )
+        if self.vignetting_center_px is not None and self.vignetting_polynomial is None:
+            raise ValueError("vignetting_center_px needs vignetting_polynomial")
+        if self.max_dn is not None and isinstance(self.black_level, float):
+            if self.black_level >= self.max_dn:
+                raise ValueError(
+                    f"black_level {self.black_level:g} DN is not below the full scale "
+                    f"{self.max_dn:g} DN"
+                )
+        if self.saturation_dn is not None and self.bit_depth is not None:
+            if self.saturation_dn > 2**self.bit_depth - 1:
+                raise ValueError(
+                    f"saturation_dn {self.saturation_dn:g} exceeds the {self.bit_depth}-bit "
+                    f"full scale {2**self.bit_depth - 1}"
+                )
 
     # Derived intrinsics -------------------------------------------------------------
     @property
@@ -220,7 +311,23 @@ class CameraConfig(Section):
     @property
     def max_dn(self) -> float | None:
         """Largest digital number the sensor can produce (saturation), None for float images."""
-        return None if self.bit_depth is None else float(2**self.bit_depth - 1)
+        if self.bit_depth is None:
+            return None
+        if self.saturation_dn is not None:
+            return float(self.saturation_dn)
+        return float(2**self.bit_depth - 1)
+
+    @property
+    def has_dn_model(self) -> bool:
+        """True when raw DN need a correction before the response curve (black level, dark
+        current, vignetting, row gradient); the gain of a capture counts separately."""
+        return bool(
+            self.black_level != 0.0
+            or self.dark_current_dn_s
+            or self.vignetting_polynomial is not None
+            or self.flat_field
+            or self.row_gradient is not None
+        )
 
 
 class StereoPairConfig(Section):
@@ -334,42 +441,118 @@ class RigConfig(Section):
 
 
 class PanelTarget(Section):
-    """One reflectance target of the panel (``[targets.NAME]``)."""
+    """One reflectance target of the panel (``[targets.NAME]``): where it is (``center_mm`` /
+    ``size_mm`` about the marker or QR code, or ``region_px`` per camera) and its reflectance
+    (a spectrum, a spectrum file, or one value per band)."""
 
-    center_mm: list[float] = field(
-        description="Target centre in the panel plane; origin = marker centre, x along the "
-        "marker's top edge (corner 0 -> 1), y along its left edge (corner 0 -> 3)",
+    center_mm: list[float] | None = field(
+        None,
+        description="Target centre in the panel plane; origin = marker (or QR code) centre, x "
+        "along its top edge (corner 0 -> 1), y along its left edge (corner 0 -> 3); needed by "
+        "kind = 'aruco' and 'qr'",
         unit="mm",
         min_length=2,
         max_length=2,
     )
-    size_mm: list[float] = field(
-        description="Target width (along x) and height (along y)",
+    size_mm: list[float] | None = field(
+        None,
+        description="Target width (along x) and height (along y); needed by kind = 'aruco' "
+        "and 'qr'",
         unit="mm",
         min_length=2,
         max_length=2,
     )
-    wavelength_nm: list[float] = field(
-        description="Wavelengths of the reflectance spectrum", unit="nm"
+    region_px: dict[str, list[float]] = field(
+        default_factory=dict,
+        description="kind = 'region': camera name -> [x0, y0, x1, y1], the target's rectangle "
+        "in that camera's own images (x1, y1 excluded)",
+        unit="px",
     )
-    reflectance: list[float] = field(
-        description="Hemispherical reflectance (0-1) at those wavelengths"
+    wavelength_nm: list[float] | None = field(
+        None, description="Wavelengths of the reflectance spectrum", unit="nm"
+    )
+    reflectance: list[float] | None = field(
+        None, description="Hemispherical reflectance (0-1) at those wavelengths"
+    )
+    reflectance_file: str | None = field(
+        None,
+        description="CSV wavelength_nm,reflectance of the target's spectrum (relative to "
+        "panel.toml); read into wavelength_nm / reflectance when the panel is loaded",
+    )
+    band_reflectance: dict[str, float] = field(
+        default_factory=dict,
+        description="Reflectance (0-1) per band centre in nm, e.g. {475 = 0.67, 560 = 0.69} "
+        "(MicaSense panels are calibrated per band): used for a camera whose band_nm is "
+        "within half its bandwidth of a key, before the spectrum",
     )
 
     @model_validator(mode="after")
-    def _same_length(self) -> PanelTarget:
-        if len(self.wavelength_nm) != len(self.reflectance) or len(self.reflectance) < 2:
+    def _reflectance_given(self) -> PanelTarget:
+        spectral = self.wavelength_nm is not None or self.reflectance is not None
+        if spectral and (
+            self.wavelength_nm is None
+            or self.reflectance is None
+            or len(self.wavelength_nm) != len(self.reflectance)
+            or len(self.reflectance) < 2
+        ):
             raise ValueError("wavelength_nm and reflectance need the same length (>= 2)")
+        if not spectral and not self.reflectance_file and not self.band_reflectance:
+            raise ValueError(
+                "give the target's reflectance: wavelength_nm + reflectance, reflectance_file "
+                "or band_reflectance"
+            )
+        for key, value in self.band_reflectance.items():
+            try:
+                nm = float(key)
+            except ValueError:
+                raise ValueError(
+                    f"band_reflectance key {key!r} is not a wavelength in nm"
+                ) from None
+            if not (nm > 0 and 0 < value <= 1):
+                raise ValueError(
+                    f"band_reflectance {key} = {value}: wavelength must be > 0 nm and "
+                    "reflectance in (0, 1]"
+                )
+        for camera, box in self.region_px.items():
+            if len(box) != 4 or not (box[2] > box[0] >= 0 and box[3] > box[1] >= 0):
+                raise ValueError(
+                    f"region_px.{camera} = {box}: expected [x0, y0, x1, y1] with x1 > x0 >= 0 "
+                    "and y1 > y0 >= 0"
+                )
         return self
+
+    @property
+    def has_spectrum(self) -> bool:
+        """True when the target has a reflectance spectrum (given or read from its file)."""
+        return self.wavelength_nm is not None and self.reflectance is not None
 
 
 class PanelConfig(Section):
-    """``panel.toml``: the reflectance panel, 4 targets and an ArUco marker
-    (docs/methods/calibration.md#response-curves)."""
+    """``panel.toml``: the reflectance panel and how it is found in an image: an ArUco marker
+    (the thesis panel, 4 targets; docs/methods/calibration.md#response-curves), a QR code (the
+    MicaSense calibrated reflectance panel) or a fixed pixel region per camera
+    (docs/methods/radiometry.md#panels)."""
 
+    kind: Literal["aruco", "qr", "region"] = field(
+        "aruco",
+        description="How the panel is found: 'aruco' = its ArUco marker; 'qr' = its QR code "
+        "(cv2.QRCodeDetector; the code plays the marker's role, marker_size_mm its side); "
+        "'region' = each target's region_px in every camera",
+    )
     aruco_dictionary: str = field("DICT_4X4_50", description="OpenCV ArUco dictionary name")
     marker_id: int = field(0, description="Id of the panel's ArUco marker", ge=0)
-    marker_size_mm: float = field(50.0, description="Side of the ArUco marker", unit="mm", gt=0)
+    marker_size_mm: float = field(
+        50.0,
+        description="Side of the ArUco marker, or of the QR code (kind = 'qr'): the unit of "
+        "the targets' center_mm and size_mm",
+        unit="mm",
+        gt=0,
+    )
+    qr_text: str | None = field(
+        None,
+        description="kind = 'qr': regular expression the decoded QR text must contain, e.g. "
+        "the panel serial 'RP02-1603036-SC'; None = any QR code",
+    )
     reference_target: str = field(
         "dark_grey", description="Target used for the per-date BRF correction (thesis Ch. VII §5.4)"
     )
@@ -378,11 +561,79 @@ class PanelConfig(Section):
         description="Targets keyed by name (black, dark_grey, light_grey, white)",
     )
 
+    @model_validator(mode="after")
+    def _targets_located(self) -> PanelConfig:
+        import re
+
+        for name, t in self.targets.items():
+            if self.kind in ("aruco", "qr") and (t.center_mm is None or t.size_mm is None):
+                raise ValueError(
+                    f"targets.{name}: a kind = {self.kind!r} panel needs center_mm and size_mm"
+                )
+            if self.kind == "region" and not t.region_px:
+                raise ValueError(f"targets.{name}: a kind = 'region' panel needs region_px")
+            if self.kind == "aruco" and not (t.has_spectrum or t.reflectance_file):
+                raise ValueError(
+                    f"targets.{name}: an ArUco panel needs the reflectance spectrum "
+                    "(wavelength_nm + reflectance, or reflectance_file): "
+                    "'phenofuse calibrate response' integrates it over any band"
+                )
+        if self.qr_text is not None:
+            try:
+                re.compile(self.qr_text)
+            except re.error as exc:
+                raise ValueError(
+                    f"qr_text {self.qr_text!r} is not a regular expression: {exc}"
+                ) from exc
+        return self
+
     @classmethod
     def load(cls, path: str | Path) -> PanelConfig:
-        """Read and validate ``panel.toml``."""
-        with Path(path).open("rb") as f:
-            return cls.model_validate(tomllib.load(f))
+        """Read and validate ``panel.toml``; a target's ``reflectance_file`` (relative to
+        ``panel.toml``) is read into its ``wavelength_nm`` / ``reflectance``.
+
+        Raises
+        ------
+        ValueError
+            A schema error, or a ``reflectance_file`` that is missing or unreadable.
+        """
+        path = Path(path)
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+        return cls.model_validate(resolve_panel_files(data, path.parent))
+
+
+def resolve_panel_files(data: dict, base: Path) -> dict:
+    """A copy of ``panel.toml``'s data with every target's ``reflectance_file`` read into
+    ``wavelength_nm`` / ``reflectance`` (CSV ``wavelength_nm,reflectance``).
+
+    Raises
+    ------
+    ValueError
+        The file is missing or not such a CSV (names the target and the file).
+    """
+    from phenofuse.io.spectra import SpectrumError, read_spectrum_csv
+
+    out = dict(data)
+    targets = data.get("targets")
+    if not isinstance(targets, dict):
+        return out
+    out["targets"] = {}
+    for name, t in targets.items():
+        if isinstance(t, dict) and t.get("reflectance_file") and "wavelength_nm" not in t:
+            p = Path(str(t["reflectance_file"])).expanduser()
+            p = p if p.is_absolute() else base / p
+            try:
+                spectrum = read_spectrum_csv(p, ("wavelength_nm", "reflectance"))
+            except SpectrumError as exc:
+                raise ValueError(f"targets.{name}.reflectance_file: {exc}") from exc
+            t = {
+                **t,
+                "wavelength_nm": [float(v) for v in spectrum.wavelength_nm],
+                "reflectance": [float(v) for v in spectrum.values],
+            }
+        out["targets"][name] = t
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -520,7 +771,7 @@ def iter_fields(model: type[BaseModel], prefix: str = ""):
     for name, info in model.model_fields.items():
         key = f"{prefix}{name}"
         annotation = info.annotation
-        sub = _model_of(annotation)
+        sub = model_of(annotation)
         extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
         unit = extra.get("unit", "")
         if sub is not None and not _is_mapping(annotation):
@@ -539,13 +790,14 @@ def iter_fields(model: type[BaseModel], prefix: str = ""):
             yield key, default, unit, info.description or ""
 
 
-def _model_of(annotation: Any) -> type[BaseModel] | None:
+def model_of(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model inside a type annotation (``Model | None``, ``dict[str, Model]``)."""
     import typing
 
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation
     for arg in typing.get_args(annotation):
-        sub = _model_of(arg)
+        sub = model_of(arg)
         if sub is not None:
             return sub
     return None

@@ -32,18 +32,29 @@ from phenofuse.config import (
     CameraConfig,
     CampaignConfig,
     PanelConfig,
+    PlantMaskParams,
     RigConfig,
     StereoPairConfig,
+    model_of,
 )
-from phenofuse.io.images import ImageSummary, image_shape, image_summary
+from phenofuse.io.images import (
+    IMAGE_SUFFIXES,
+    ImageSummary,
+    image_shape,
+    image_summary,
+    nonlinear_message,
+)
+from phenofuse.io.spectra import SpectrumError, read_filter_curve, read_ils_spectrum
 from phenofuse.io.tables import (
     CAPTURE_COLUMNS,
     CAPTURE_OPTIONAL,
+    GAIN_PREFIX,
     PLOT_COLUMNS,
     PLOT_OPTIONAL,
     REFERENCE_COLUMNS,
     WEATHER_COLUMNS,
     TableError,
+    parse_gain,
     parse_time,
     read_table,
 )
@@ -52,6 +63,8 @@ from phenofuse.io.tables import (
 #: the manifest), and at most in all: validation stays fast (it runs before every run).
 IMAGES_PER_SENSOR = 3
 MAX_IMAGE_READS = 24
+#: ILS records read (spread over the manifest) for their wavelength range.
+ILS_SAMPLES = 5
 #: Longest plausible exposure of an RGB or multispectral camera in the field (s).
 MAX_EXPOSURE_S = {"rgb": 1.0, "mono": 1.0}
 #: The run ignores exposures above this (``phenofuse.capture.parse_manifest``).
@@ -159,16 +172,6 @@ def _validated(
     return obj, errors
 
 
-def _model_of(annotation) -> type[BaseModel] | None:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in typing.get_args(annotation):
-        sub = _model_of(arg)
-        if sub is not None:
-            return sub
-    return None
-
-
 #: Keys phenofuse no longer reads: (message, fix) instead of a plain "unknown key".
 RETIRED_KEYS: dict[str, tuple[str, str]] = {
     "stereo.calibration": (
@@ -201,7 +204,7 @@ def _unknown_keys(
                 msg, fix = "unknown key (kept, not used by phenofuse)", ""
             problems.append(Problem("warning", str(path), _key(prefix + (key,)), msg, fix))
             continue
-        sub = _model_of(info.annotation)
+        sub = model_of(info.annotation)
         if sub is None or not isinstance(value, dict):
             continue
         if typing.get_origin(info.annotation) is dict:  # [cameras.NAME], [targets.NAME]
@@ -330,17 +333,85 @@ def _check_indices(cfg: CampaignConfig, path: Path, problems: list[Problem]) -> 
         )
 
 
+_ORGAN_BAND_FIELDS = (
+    "nir_band_nm",
+    "rescue_band_nm",
+    "blue_band_nm",
+    "sunlit_band_nm",
+    "red_band_nm",
+)
+
+
+def _check_bands(cfg: CampaignConfig, rig: RigConfig, path: Path, problems: list[Problem]) -> None:
+    """Band overrides must name bands of the rig; indices and the organ masks' threshold
+    should find the bands of their spectral roles (docs/methods/traits.md#spectral-roles)."""
+    from phenofuse.params.traits import format_bands, resolve_band
+    from phenofuse.traits.indices import INDICES, nearest_band, resolve_index
+
+    band_nm = [float(rig.cameras[n].band_nm) for n in rig.bands()]
+    have = format_bands(band_nm)
+    for role, nm in cfg.traits.bands.items():
+        if not resolve_band(role, band_nm, nm).found:
+            problems.append(
+                Problem(
+                    "error",
+                    str(path),
+                    f"traits.bands.{role}",
+                    f"[traits] bands.{role} = {nm:g} nm: no band of the rig within 15 nm "
+                    f"(the rig's bands: {have})",
+                    "set it to the centre of one of the rig's bands, or remove it",
+                )
+            )
+    for name in cfg.traits.indices:
+        if name not in INDICES or not band_nm:
+            continue  # _check_indices reports unknown names; no band, no index
+        b = resolve_index(INDICES[name], band_nm, cfg.traits.bands)
+        if not b.available and not any(c.override_key for c in b.missing):
+            problems.append(
+                Problem(
+                    "warning",
+                    str(path),
+                    "traits.indices",
+                    b.unavailable_message().replace("this capture's", "the rig's"),
+                    b.unavailable_fix(),
+                )
+            )
+    tol = cfg.organs.band_tolerance_nm
+    for key in _ORGAN_BAND_FIELDS:
+        nm = getattr(cfg.organs, key)
+        if nm is not None and band_nm and nearest_band(band_nm, nm, tol) is None:
+            problems.append(
+                Problem(
+                    "error",
+                    str(path),
+                    f"organs.{key}",
+                    f"[organs] {key} = {nm:g} nm: no band of the rig within {tol:g} nm "
+                    f"(the rig's bands: {have})",
+                    "set it to the centre of one of the rig's bands, or remove it (None: the "
+                    "band of the rule's spectral role)",
+                )
+            )
+
+
 def _check_rig(
-    rig: RigConfig, unverified: dict[str, str | None], rig_path: Path, problems: list[Problem]
+    rig: RigConfig,
+    unverified: dict[str, str | None],
+    rig_path: Path,
+    problems: list[Problem],
+    plant: PlantMaskParams | None = None,
 ) -> None:
-    if rig.master not in rig.cameras and rig.master not in unverified:
+    mono = [n for n, c in rig.cameras.items() if c.kind == "mono"]
+    if rig.master not in rig.cameras and rig.master not in unverified and mono:
+        # an RGB-only (or RGB + thermal) rig has no master by design: its reference is RGB
         problems.append(
             Problem(
                 "warning",
                 str(rig_path),
                 "master",
                 f"master camera {rig.master!r} is not among the cameras; the reference "
-                f"frame will be {rig.reference!r}",
+                f"frame will be {rig.reference!r} and the bands ({', '.join(mono)}) get no "
+                "registration, BRF or indices",
+                f"set master to one of {', '.join(mono)} (the near-infrared band, usually)",
             )
         )
     for name, cam in rig.cameras.items():
@@ -350,11 +421,13 @@ def _check_rig(
                     "warning",
                     str(rig_path),
                     f"cameras.{name}.channel_gains",
-                    "not set: Excess Red on raw digital numbers with an adaptive threshold, "
-                    "which fails once the canopy closes; measure them from a grey card with "
+                    f"not set: {(plant or PlantMaskParams()).rgb_rule(False)}; on raw digital "
+                    "numbers the green threshold fails once the canopy closes; measure them "
+                    "from a grey card with "
                     "`phenofuse calibrate white-balance` (docs/data-format.md)",
                 )
             )
+        _check_camera_model(name, cam, rig_path, problems)
         if cam.filter_curve:
             fc = rig_path.parent / cam.filter_curve
             if not fc.is_file():
@@ -441,7 +514,8 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
         rig_data = _load_toml(rig_path, problems)
         if rig_data is not None:
             rig, unverified = _load_rig(rig_data, rig_path, problems)
-            _check_rig(rig, unverified, rig_path, problems)
+            _check_rig(rig, unverified, rig_path, problems, cfg.plant)
+            _check_bands(cfg, rig, path, problems)
     panel_path = resolved("panel", cfg.paths.panel)
     if panel_path is not None:
         pdata = _load_toml(panel_path, problems)
@@ -563,11 +637,13 @@ def _validate_manifest(
     if rig is None:
         rig = RigConfig.model_construct(cameras={}, stereo=None)
         unverified = {
-            c: None for c in df.columns if c not in standard and not c.startswith("exposure_")
+            c: None
+            for c in df.columns
+            if c not in standard and not c.startswith(("exposure_", GAIN_PREFIX))
         }
     unverified = unverified or {}
     kinds: dict[str, str | None] = {n: c.kind for n, c in rig.cameras.items()} | unverified
-    known = standard | set(kinds) | {f"exposure_{s}" for s in kinds}
+    known = standard | set(kinds) | {f"exposure_{s}" for s in kinds} | _gain_columns(kinds)
     cameras = ", ".join(kinds) or "none"
     for col in df.columns:
         if col in known:
@@ -586,7 +662,7 @@ def _validate_manifest(
                     fix,
                 )
             )
-        elif df[col].str.lower().str.endswith((".tif", ".tiff")).any():
+        elif df[col].str.lower().str.endswith(IMAGE_SUFFIXES).any():
             problems.append(
                 Problem(
                     "error",
@@ -611,7 +687,7 @@ def _validate_manifest(
                 )
     captures, issues = parse_manifest(df, rig, cfg.root, cfg.site, plot_ids, cap_path.name)
     for issue in issues:
-        if issue.reason.startswith("manifest:exposure"):
+        if issue.reason.startswith(("manifest:exposure", "manifest:gain")):
             continue  # checked below, for every camera kind
         fix = ""
         if issue.reason == "manifest:plot_id" and "not in plots.csv" in issue.message:
@@ -653,7 +729,9 @@ def _validate_manifest(
             try:
                 shape = image_shape(img)
             except Exception as exc:
-                problems.append(Problem("error", f, where, f"{img} is not a readable TIFF ({exc})"))
+                problems.append(
+                    Problem("error", f, where, f"{img} is not a readable TIFF, PNG or JPEG ({exc})")
+                )
                 continue
             if cam.kind == "rgb" and len(shape) == 3 and shape[0] == 3:
                 shape = shape[1:] + shape[:1]
@@ -672,6 +750,7 @@ def _validate_manifest(
             samples[sensor].append((cap.line, img))
         for sensor, kind in kinds.items():
             _check_exposure(row, sensor, kind, sensor in images, df.columns, cap.line, f, problems)
+            _check_gain(row, sensor, kind, df.columns, cap.line, f, problems)
         if cap.ils_path is not None and not cap.ils_path.is_file():
             problems.append(
                 Problem(
@@ -683,8 +762,76 @@ def _validate_manifest(
             )
     if not captures:
         problems.append(Problem("error", f, "", "no usable capture in the manifest"))
+    if rig_path is not None and not guessed:
+        _check_ils_coverage(captures, rig, str(rig_path), f, problems)
     if check_images and rig_path is not None:
         _check_image_content(rig, samples, str(rig_path), cap_path.name, f, problems)
+
+
+def _gain_columns(kinds: dict[str, str | None]) -> set[str]:
+    """The ``gain_<sensor>`` manifest columns of the rig's cameras of raw DN (not thermal)."""
+    return {f"{GAIN_PREFIX}{s}" for s, kind in kinds.items() if kind != "thermal"}
+
+
+def _check_gain(row, sensor, kind, columns, line, f, problems) -> None:
+    """Gain of one sensor in one row: empty (1) or a finite number > 0."""
+    col = f"{GAIN_PREFIX}{sensor}"
+    if col not in columns or kind == "thermal":
+        return
+    cell = row.get(col, "")
+    try:
+        parse_gain(cell)
+    except ValueError as exc:
+        problems.append(
+            Problem(
+                "error",
+                f,
+                f"line {line}, column {col!r}",
+                f"{exc}; the run uses gain 1 for this image",
+                "give the sensor gain relative to the calibration (MicaSense: ISO / 100), or "
+                "leave the cell empty for 1",
+            )
+        )
+
+
+def _check_camera_model(name: str, cam, rig_path: Path, problems: list[Problem]) -> None:
+    """The files and the consistency of a camera's DN model (black level, flat field)."""
+    if cam.flat_field:
+        ff = Path(cam.flat_field).expanduser()
+        ff = ff if ff.is_absolute() else rig_path.parent / ff
+        where = f"cameras.{name}.flat_field"
+        if not ff.is_file():
+            problems.append(Problem("error", str(rig_path), where, f"{ff} does not exist"))
+        else:
+            try:
+                shape = image_shape(ff)
+            except Exception as exc:
+                problems.append(
+                    Problem("error", str(rig_path), where, f"{ff} is not a readable TIFF ({exc})")
+                )
+            else:
+                if tuple(shape[:2]) != (cam.height, cam.width):
+                    problems.append(
+                        Problem(
+                            "error",
+                            str(rig_path),
+                            where,
+                            f"{ff.name} is {shape[1]} x {shape[0]} px; the camera is "
+                            f"{cam.width} x {cam.height}",
+                        )
+                    )
+    if cam.kind != "thermal" and cam.response_coefficients and cam.black_level == 0.0:
+        if cam.vignetting_polynomial is not None or cam.flat_field:
+            problems.append(
+                Problem(
+                    "warning",
+                    str(rig_path),
+                    f"cameras.{name}.black_level",
+                    "vignetting is corrected but the black level is 0: the dark offset is "
+                    "divided by the vignetting too",
+                    'set black_level (DN, or "metadata") if the sensor has one',
+                )
+            )
 
 
 def _check_exposure(row, sensor, kind, has_image, columns, line, f, problems) -> None:
@@ -847,6 +994,7 @@ def _check_image_content(
             _check_bit_depth(s)
         if cam.kind == "mono" and cam.band_nm is not None:
             _check_band(s)
+        _check_encoding(s)
 
 
 def _bits_for(value: float) -> int:
@@ -1107,6 +1255,117 @@ def _check_band(s: _Sample) -> None:
         + f" in [cameras.{s.name}]",
         f"check that this cell holds the {band:g} nm image of the capture",
     )
+
+
+def _check_encoding(s: _Sample) -> None:
+    """8-bit JPEG / PNG images (sRGB-encoded): the run uses them and flags them."""
+    hits = [x for x in s.read if x[2].encoding == "srgb"]
+    fmt = hits[0][2].file_format if hits else "jpeg"
+    s.report(
+        "warning",
+        f"cameras.{s.name}",
+        hits,
+        len(s.read),
+        lambda line, img, m: (
+            f"{s.origin(line, img)} ({s.share(len(hits))}): "
+            + nonlinear_message(s.name, m.file_format)
+        ),
+        lambda m: nonlinear_message(s.name, m.file_format),
+        f"give the camera's linear digital numbers (TIFF or 16-bit PNG) for {s.name}"
+        + (" if its BRF is wanted" if s.cam.kind != "rgb" else "")
+        + f", or accept the nonlinear_{fmt} flag",
+        "give this image as TIFF or 16-bit PNG",
+    )
+
+
+def _ils_needs(rig: RigConfig, rig_path: Path) -> dict[str, tuple[str, tuple[float, float]]]:
+    """What an ILS record must cover: ``[ils] range_nm`` (the cloudiness index) and each
+    band's filter window or measured filter curve. ``{need: (rig.toml key, (lo, hi))}``."""
+    lo, hi = (float(x) for x in rig.ils.range_nm)
+    needs = {"cloudiness": ("ils.range_nm", (lo, hi))}
+    for name, cam in rig.cameras.items():
+        if cam.kind != "mono" or cam.band_nm is None:
+            continue
+        window = (cam.band_nm - cam.bandwidth_nm / 2, cam.band_nm + cam.bandwidth_nm / 2)
+        key = f"cameras.{name}.band_nm"
+        if cam.filter_curve:
+            try:
+                window = read_filter_curve(cam.filter_curve, rig_path.parent).range_nm
+                key = f"cameras.{name}.filter_curve"
+            except SpectrumError:  # reported by _check_rig
+                pass
+        needs[name] = (key, window)
+    return needs
+
+
+def _check_ils_coverage(
+    captures: list, rig: RigConfig, rig_file: str, cap_file: str, problems: list[Problem]
+) -> None:
+    """First and last wavelength of a few ILS records against what the run integrates:
+    ``[ils] range_nm`` for the cloudiness index, each band's window for its irradiance."""
+    rows = [(c.line, c.ils_path) for c in captures if c.ils_path is not None]
+    rows = [(line, path) for line, path in rows if path.is_file()]
+    if not rows:
+        return
+    needs = _ils_needs(rig, Path(rig_file))
+    read: list[tuple[int, Path, tuple[float, float]]] = []
+    for line, path in _spread(rows, ILS_SAMPLES):
+        try:
+            read.append((line, path, read_ils_spectrum(path).range_nm))
+        except SpectrumError as exc:
+            problems.append(
+                Problem(
+                    "warning",
+                    cap_file,
+                    f"line {line}, column 'ils'",
+                    f"{exc}: the run uses the panel irradiance instead, and gives no "
+                    "cloudiness index",
+                    "write the ILS record as CSV wavelength_nm,irradiance_w_m2_nm",
+                )
+            )
+    for need, (key, (lo, hi)) in needs.items():
+        short = [(ln, p, r) for ln, p, r in read if r[0] > lo + 0.5 or r[1] < hi - 0.5]
+        if not short:
+            continue
+        line, path, (a, b) = short[0]
+        if need == "cloudiness":
+            what = (
+                f"[ils] range_nm is {lo:g}-{hi:g} nm: the run computes the cloudiness index "
+                "from the irradiance over the covered part divided by that part's share of the "
+                "range's irradiance in the ASTM G173-03 reference spectrum, and gives none "
+                "when the share is under half (qc ils_coverage:cloudiness)"
+            )
+            fix = (
+                "record the ILS over range_nm (a narrower range_nm would change the index's "
+                "scale: overcast_ct = 0.90 is for 350-1000 nm)"
+            )
+        else:
+            what = (
+                f"the {need} band needs {lo:g}-{hi:g} nm: its irradiance cannot come from "
+                f"the ILS, so the BRF of these captures fails (qc ils_range:{need})"
+            )
+            fix = f"record the ILS over {lo:g}-{hi:g} nm or wider"
+        if len(short) == len(read):
+            where, file = key, rig_file
+            sampled = "the sampled one" if len(read) == 1 else f"all {len(read)} sampled"
+            msg = (
+                f"the ILS records cover {a:g}-{b:g} nm ({sampled}, e.g. {path.name}, line "
+                f"{line} of the manifest) but {what}"
+            )
+        else:
+            for ln, pth, (x, y) in short:
+                problems.append(
+                    Problem(
+                        "warning",
+                        cap_file,
+                        f"line {ln}, column 'ils'",
+                        f"{pth.name} covers {x:g}-{y:g} nm (the other sampled ILS records "
+                        f"do not fall short) but {what}",
+                        fix,
+                    )
+                )
+            continue
+        problems.append(Problem("warning", file, where, msg, fix))
 
 
 def _validate_weather(df, p: Path, problems: list[Problem]) -> None:

@@ -13,16 +13,25 @@ from phenofuse.config import CameraConfig, PanelConfig
 from phenofuse.io.spectra import Spectrum
 from phenofuse.radiometry import (
     BandSpec,
+    DnCorrection,
     RadiometryParams,
     RadiometryUnavailable,
     brf_band,
+    camera_sensitivity,
+    carry_sensitivity,
     compute_brf,
+    flat_field_sensitivity,
     ils_band_irradiance,
+    locate_panel_targets,
     observe_panel,
+    panel_band_irradiance,
     panel_correction,
     panel_measured_brf,
+    panel_target_reflectance,
     qc_messages,
+    radial_sensitivity,
     reflectance,
+    row_sensitivity,
     select_irradiance,
 )
 
@@ -361,3 +370,417 @@ def test_qc_messages_split_joined_flags_and_name_the_bands():
     assert "ms490,ms550" in messages[codes[0]] and "panel_tolerance" in messages[codes[0]]
     assert "capture p9" in messages[codes[2]]
     assert all(m != c for c, m in pairs)
+
+
+# --------------------------------------------------------------------------------------
+# Camera model: black level, dark current, gain, vignetting, row gradient
+# --------------------------------------------------------------------------------------
+
+
+def modelled_camera(**fields) -> CameraConfig:
+    """A 16-bit 475-nm camera with every part of the DN model (MicaSense-like magnitudes)."""
+    base = dict(
+        kind="mono",
+        width=160,
+        height=120,
+        bit_depth=16,
+        fx=180.0,
+        band_nm=475,
+        bandwidth_nm=20,
+        response_coefficients=[3.0e6],
+        black_level=4800.0,
+        dark_current_dn_s=2.0e4,
+        vignetting_polynomial=[-4.0e-3, 1.0e-5],
+        vignetting_center_px=[84.0, 58.0],
+        row_gradient=[1.2e-7, 1.4e-6],
+        saturation_dn=65520.0,
+    )
+    return CameraConfig(**{**base, **fields})
+
+
+def test_camera_model_chain_inverts_the_sensor_exactly():
+    """Raw DN rendered with DN = B + D t + g s(x, y) f(Hlens) come back to the true BRF
+    through (DN - B - D t) / (g s) and the inverse response (float32 arithmetic: 1e-5)."""
+    cam = modelled_camera()
+    band = BandSpec.from_camera("ms475", cam)
+    truth = truth_brf(shape=(cam.height, cam.width), seed=4)[..., 0] * 5.0  # 0.08-0.28
+    exposure, gain, e_band = 0.0012, 2.0, 21.0
+    s = camera_sensitivity(cam, exposure)
+    hlens = truth.astype(np.float64) * e_band * exposure / np.pi
+    raw = 4800.0 + 2.0e4 * exposure + gain * s * band.curve.dn(hlens)
+    assert 0.55 < s.min() < s.max() < 1.05  # vignetting darkens the corners, rows vary
+    corr = DnCorrection(4800.0, 2.0e4, gain, s)
+    out = brf_band(raw, band.curve, exposure, e_band, band.max_dn, corr)
+    np.testing.assert_allclose(out, truth, rtol=1e-5)
+    # Any one term left out is a visible error (the "30-50 % too high" of a hand-made rig).
+    naive = brf_band(raw, band.curve, exposure, e_band, band.max_dn)
+    assert np.median(naive / truth) > 1.5
+    no_gain = brf_band(raw, band.curve, exposure, e_band, None, DnCorrection(4800.0, 2.0e4, 1, s))
+    np.testing.assert_allclose(no_gain, 2.0 * truth, rtol=1e-5)
+
+
+def test_camera_model_defaults_leave_the_dn_unchanged():
+    """The thesis rig's cameras (no black level, gain 1, no vignetting) keep their BRF."""
+    cam = ms800_camera()
+    assert not cam.has_dn_model and camera_sensitivity(cam, 0.002) is None
+    corr = DnCorrection(cam.black_level, cam.dark_current_dn_s, 1.0, None)
+    assert corr.is_identity
+    dn = np.random.default_rng(2).integers(0, 1023, (40, 50)).astype(np.uint16)
+    curve = ResponseCurve("linear", (52000.0,))
+    np.testing.assert_array_equal(
+        brf_band(dn, curve, 0.002, 20.0, 1023.0, corr), brf_band(dn, curve, 0.002, 20.0, 1023.0)
+    )
+
+
+def test_saturation_is_tested_on_raw_dn():
+    """A saturated raw pixel is NaN even where the corrections bring it below full scale,
+    and 12-bit data left-justified in 16 bits saturate at saturation_dn = 65520."""
+    cam = modelled_camera()
+    assert cam.max_dn == 65520.0 and modelled_camera(saturation_dn=None).max_dn == 65535.0
+    band = BandSpec.from_camera("ms475", cam)
+    raw = np.array([[30000.0, 65520.0, 65504.0]])
+    out = brf_band(raw, band.curve, 0.001, 20.0, band.max_dn, DnCorrection(4800.0, gain=2.0))
+    assert np.isfinite(out[0, 0]) and np.isnan(out[0, 1]) and np.isfinite(out[0, 2])
+
+
+def test_negative_corrected_dn_is_floored_and_nan_kept():
+    corr = DnCorrection(100.0)
+    out = corr.apply(np.array([50.0, 150.0, np.nan]), 0.001)
+    assert out[0] == 0.0 and out[1] == 50.0 and np.isnan(out[2])
+
+
+def test_radial_and_row_sensitivity_formulas():
+    v = radial_sensitivity((5, 7), [0.1, 0.01], (3.0, 2.0))
+    r = np.hypot(6 - 3.0, 4 - 2.0)
+    assert v[2, 3] == pytest.approx(1.0) and v[4, 6] == pytest.approx(1 + 0.1 * r + 0.01 * r**2)
+    rows = row_sensitivity(4, 0.002, (1e-6, 1e-3))
+    assert rows.shape == (4, 1)
+    assert rows[3, 0] == pytest.approx(1 + 1e-6 * 3 / 0.002 - 1e-3 * 3, rel=1e-6)
+    with pytest.raises(ValueError, match="<= 0"):
+        radial_sensitivity((5, 7), [-1.0], (0.0, 0.0))
+
+
+def test_flat_field_is_normalised_at_the_image_centre(tmp_path):
+    yy, xx = np.mgrid[0:100, 0:120]
+    flat = 3000.0 * (1.0 - 1.0e-5 * ((xx - 60) ** 2 + (yy - 50) ** 2))
+    s = flat_field_sensitivity(flat)
+    assert s[50, 60] == pytest.approx(1.0, abs=2e-4)  # the centre window's median
+    assert s[0, 0] == pytest.approx(flat[0, 0] / flat[50, 60], rel=2e-4)
+    cam = ms800_camera(width=120, height=100, flat_field="flat.tif")
+    np.testing.assert_allclose(camera_sensitivity(cam, 0.002, flat), s)
+    with pytest.raises(ValueError, match="not given"):
+        camera_sensitivity(cam, 0.002)
+    with pytest.raises(ValueError, match="px"):
+        camera_sensitivity(cam.model_copy(update={"width": 64}), 0.002, flat)
+    with pytest.raises(ValueError, match="<= 0"):
+        flat_field_sensitivity(np.zeros((10, 10)))
+
+
+def test_carry_sensitivity_follows_the_homography():
+    s = radial_sensitivity((60, 80), [1e-2], (40.0, 30.0))
+    H = np.array([[1.0, 0, 5.0], [0, 1.0, -3.0], [0, 0, 1.0]])  # slave px -> master px
+    carried = carry_sensitivity(s, H, (40, 50), offset_px=(10, 10))
+    # master pixel (x, y) of the crop = full master (x + 10, y + 10) = slave (x + 5, y + 13)
+    np.testing.assert_allclose(carried[5:30, 5:40], s[18:43, 10:45], rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"black_level": -1.0}, "black_level"),
+        ({"black_level": 70000.0}, "full scale"),
+        ({"flat_field": "f.tif"}, "not both"),
+        ({"vignetting_polynomial": None}, "needs vignetting_polynomial"),
+        ({"saturation_dn": 70000.0}, "exceeds"),
+        ({"row_gradient": [1.0]}, "row_gradient"),
+        ({"black_level": "exif"}, "black_level"),
+    ],
+)
+def test_camera_model_fields_are_validated(fields, message):
+    with pytest.raises(ValueError, match=message):
+        modelled_camera(**fields)
+    with pytest.raises(ValueError, match="thermal"):
+        CameraConfig(kind="thermal", width=8, height=8, fx=10.0, black_level=10.0)
+
+
+def test_camera_model_fields_in_the_json_schema():
+    props = CameraConfig.model_json_schema()["properties"]
+    for name in ("black_level", "dark_current_dn_s", "vignetting_polynomial", "flat_field"):
+        assert props[name]["description"] and name in props
+    assert {"const": "metadata", "type": "string"} in props["black_level"]["anyOf"]
+    assert props["dark_current_dn_s"]["unit"] == "DN s-1"
+
+
+# --------------------------------------------------------------------------------------
+# The chain against MicaSense's published values (real RedEdge panel capture, MIT licence)
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def micasense_panel(shared_data):
+    import csv
+
+    from phenofuse.io.micasense import read_micasense_capture
+
+    folder = shared_data / "micasense_rededge_2017"
+    with (folder / "expected_values_upstream_tests.csv").open() as f:
+        expected = {(r["quantity"], r["band_index"]): r for r in csv.DictReader(f)}
+    return read_micasense_capture(folder / "IMG_0000_1.tif"), expected
+
+
+def _upstream(expected, quantity, band) -> tuple[float, float]:
+    """An upstream value and its relative tolerance (``rel 0.001`` in the CSV)."""
+    row = expected[(quantity, str(band))]
+    kind, _, tol = row["tolerance"].partition(" ")
+    assert kind == "rel"
+    return float(row["value"]), float(tol)
+
+
+@pytest.mark.parametrize("band", [1, 2, 3, 4, 5])
+def test_chain_reproduces_micasense_panel_radiance_and_irradiance(micasense_panel, band):
+    """rig.toml camera from the metadata (black_level = "metadata", vignetting polynomial,
+    row gradient, c1 = 2^16 / (a1 FWHM)) + the phenofuse chain: the panel's mean DN,
+    radiance f⁻¹(DN_c) / (t FWHM) and irradiance π L / ρ within the upstream tolerances
+    (0.1 %), statistics on undistorted images inside upstream's panel polygons as upstream."""
+    import json
+
+    from phenofuse.calibrate.response import polygon_mask
+    from phenofuse.capture import read_black_level
+    from phenofuse.io.micasense import camera_config, undistort
+
+    images, expected = micasense_panel
+    im = images[band - 1]
+    meta = im.metadata
+    cam = camera_config(meta, im.raw)
+    assert cam.black_level == "metadata" and cam.saturation_dn == 65520.0  # 12-bit data
+    spec = BandSpec.from_camera(f"b{band}", cam)
+    black = read_black_level(meta.path)
+    assert black == 4800.0
+    sensitivity = camera_sensitivity(cam, meta.exposure_s)
+    corr = DnCorrection(black, cam.dark_current_dn_s, meta.gain, sensitivity)
+    polygon = np.array(json.loads(expected[("panel_corners_xy", str(band))]["value"]))
+    mask = polygon_mask(im.raw.shape, polygon)
+    raw_mean = float(undistort(im.raw, meta)[mask].mean())
+    dn_c = undistort(corr.apply(im.raw, meta.exposure_s), meta)[mask]
+    # f⁻¹(DN_c) = L_band t (J m-2 sr-1 of the band); / FWHM: spectral radiance
+    hlens = spec.curve.hlens(dn_c, dtype=np.float64).mean()
+    radiance = float(hlens) / (meta.exposure_s * cam.bandwidth_nm)  # W m-2 sr-1 nm-1
+    rho = float(expected[("panel_reflectance_used", str(band))]["value"])
+    for quantity, value in (
+        ("panel_raw_mean_DN", raw_mean),
+        ("panel_radiance_mean_W_m2_sr_nm", radiance),
+        ("panel_irradiance_pi_L_over_rho_W_m2_nm", np.pi * radiance / rho),
+    ):
+        ref, tol = _upstream(expected, quantity, band)
+        assert value == pytest.approx(ref, rel=tol), quantity
+    # The panel's BRF with the band irradiance E · FWHM it gives is its own ρ.
+    e_band = np.pi * radiance / rho * cam.bandwidth_nm
+    brf = brf_band(im.raw, spec.curve, meta.exposure_s, e_band, spec.max_dn, corr)
+    assert float(np.nanmean(undistort(brf, meta)[mask])) == pytest.approx(rho, rel=1e-3)
+
+
+# --------------------------------------------------------------------------------------
+# Panels: ArUco (above), MicaSense QR panel, fixed pixel regions
+# --------------------------------------------------------------------------------------
+
+
+def rp02_panel(**reflectance) -> PanelConfig:
+    """The MicaSense RP02 panel as `phenofuse import micasense` describes it."""
+    from phenofuse.io.micasense import RP02_PANEL
+
+    rho = reflectance or {"475": 0.67, "560": 0.69, "668": 0.68, "840": 0.61, "717": 0.67}
+    return PanelConfig(
+        kind="qr",
+        qr_text="RP02-1603036-SC",
+        marker_size_mm=1.0,
+        reference_target="panel",
+        targets={
+            "panel": {
+                "center_mm": list(RP02_PANEL["center"]),
+                "size_mm": list(RP02_PANEL["size"]),
+                "band_reflectance": rho,
+            }
+        },
+    )
+
+
+def test_qr_panel_found_on_the_grey_area_of_every_band(micasense_panel, shared_data):
+    """cv2.QRCodeDetector finds the RP02 code in all five bands; the sampled square (the
+    central 60 % of the grey area) lies inside upstream's panel polygon, at least 10 px from
+    its edges (the layout's corners are within 9 px of upstream's); no panel in the flight
+    capture (upstream: panel_detected() is False)."""
+    import json
+
+    from phenofuse.io.micasense import read_micasense_capture
+
+    images, expected = micasense_panel
+    panel = rp02_panel()
+    for im in images:
+        band = im.metadata.band_index
+        sampled = locate_panel_targets(im.raw, panel, "any", 0.6)["panel"]
+        ref = np.array(json.loads(expected[("panel_corners_xy", str(band))]["value"]), np.float32)
+        inside = [cv2.pointPolygonTest(ref, (float(x), float(y)), True) for x, y in sampled]
+        assert min(inside) > 10.0, (band, inside)
+    assert (
+        locate_panel_targets(
+            images[0].raw, rp02_panel().model_copy(update={"qr_text": "RP04"}), "a"
+        )
+        is None
+    )
+    flight = read_micasense_capture(shared_data / "micasense_rededge_2017" / "IMG_0001")
+    assert all(locate_panel_targets(im.raw, panel, "any") is None for im in flight)
+
+
+def test_qr_panel_irradiance_matches_micasense(micasense_panel):
+    """observe_panel on the raw panel capture with the camera model: the panel irradiance
+    π f⁻¹(DN_c) / (ρ t) per nm of band is upstream's π L / ρ within 1 % (phenofuse samples
+    the central 60 % of the grey area on the distorted image, upstream the whole polygon on
+    the undistorted image: measured differences 0.1-0.3 %)."""
+    from phenofuse.capture import read_black_level
+    from phenofuse.io.micasense import camera_config
+
+    images, expected = micasense_panel
+    bands, raw, exposure, corrections = [], {}, {}, {}
+    for im in images:
+        m = im.metadata
+        cam = camera_config(m, im.raw)
+        name = m.sensor_name
+        bands.append(BandSpec.from_camera(name, cam))
+        raw[name], exposure[name] = im.raw, m.exposure_s
+        corrections[name] = DnCorrection(
+            read_black_level(m.path), 0.0, m.gain, camera_sensitivity(cam, m.exposure_s)
+        )
+    t = dt.datetime(2017, 10, 19, 20, 40, 39, tzinfo=dt.UTC)
+    obs = observe_panel(raw, exposure, bands, rp02_panel(), "IMG_0000", t, corrections=corrections)
+    irr = panel_band_irradiance(obs, bands)
+    for im, b in zip(images, bands, strict=True):
+        ref = float(
+            expected[("panel_irradiance_pi_L_over_rho_W_m2_nm", str(im.metadata.band_index))][
+                "value"
+            ]
+        )
+        assert irr.e_band_w_m2[b.name] / b.bandwidth_nm == pytest.approx(ref, rel=0.01), b.name
+    # Without the camera model the same panel reads 8 % (NIR, near the vignetting centre)
+    # to 26 % (Blue) high: the black level and the row gradient are not removed.
+    bare = observe_panel(raw, exposure, bands, rp02_panel(), "IMG_0000", t)
+    off = panel_band_irradiance(bare, bands).e_band_w_m2
+    assert all(off[n] > 1.05 * irr.e_band_w_m2[n] for n in off)
+
+
+def test_band_reflectance_lookup_and_spectrum_fallback():
+    panel = PanelConfig(
+        kind="region",
+        reference_target="grey",
+        targets={
+            "grey": {
+                "region_px": {"ms475": [0, 0, 4, 4]},
+                "band_reflectance": {"475": 0.5, "490": 0.52},
+            },
+            "white": {
+                "region_px": {"ms475": [4, 0, 8, 4]},
+                "wavelength_nm": [400.0, 900.0],
+                "reflectance": [0.8, 0.9],
+                "band_reflectance": {"800": 0.95},
+            },
+        },
+    )
+    band = lambda nm, width: BandSpec(f"ms{nm}", nm, width, ResponseCurve("linear", (1.0,)))  # noqa: E731
+    assert panel_target_reflectance(panel, band(478, 20)) == pytest.approx(
+        {"grey": 0.5, "white": 0.8 + 0.1 * 78 / 500}
+    )
+    assert panel_target_reflectance(panel, band(488, 10))["grey"] == 0.52  # nearest key
+    assert "grey" not in panel_target_reflectance(panel, band(560, 20))  # no value: left out
+    assert panel_target_reflectance(panel, band(800, 10))["white"] == 0.95  # the value first
+
+
+def test_region_panel_with_the_camera_model():
+    """A fixed pixel region per camera, a per-band reflectance and a black level + gain:
+    the observed target DN is the corrected DN, saturation is read on the raw DN."""
+    rng = np.random.default_rng(11)
+    panel = PanelConfig(
+        kind="region",
+        reference_target="grey",
+        targets={
+            "grey": {"region_px": {"ms800": [10, 20, 40, 50]}, "band_reflectance": {"800": 0.4}}
+        },
+    )
+    b = BandSpec("ms800", 800.0, 10.0, ResponseCurve("linear", (1000.0,)), max_dn=4095.0)
+    raw = rng.normal(300.0, 5.0, (80, 100))
+    raw[20:50, 10:40] = rng.normal(2300.0, 5.0, (30, 30))  # 100 + 2 x 1100 DN
+    t = dt.datetime(2021, 6, 10, 12, tzinfo=TZ)
+    corr = {"ms800": DnCorrection(100.0, gain=2.0)}
+    obs = observe_panel({"ms800": raw}, {"ms800": 0.002}, [b], panel, "p", t, corrections=corr)
+    assert obs.target_dn["ms800"] == pytest.approx(1100.0, abs=1.0)  # 900 px of 5 DN noise
+    assert obs.reflectance["ms800"] == 0.4
+    raw[25, 15] = 4095.0  # one saturated raw pixel: the target is dropped (max share 0)
+    obs = observe_panel({"ms800": raw}, {"ms800": 0.002}, [b], panel, "p", t, corrections=corr)
+    assert obs.target_dn == {}
+    assert locate_panel_targets(raw, panel, "ms550") is None  # no region for that camera
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"kind": "qr", "targets": {"a": {"band_reflectance": {"475": 0.5}}}}, "center_mm"),
+        ({"kind": "region", "targets": {"a": {"band_reflectance": {"475": 0.5}}}}, "region_px"),
+        (
+            {
+                "targets": {
+                    "a": {"center_mm": [0, 0], "size_mm": [1, 1], "band_reflectance": {"475": 0.5}}
+                }
+            },
+            "spectrum",
+        ),
+        (
+            {"kind": "region", "targets": {"a": {"region_px": {"m": [0, 0, 4, 4]}}}},
+            "give the target's reflectance",
+        ),
+        (
+            {
+                "kind": "region",
+                "targets": {
+                    "a": {"region_px": {"m": [5, 0, 4, 4]}, "band_reflectance": {"475": 0.5}}
+                },
+            },
+            "x1 > x0",
+        ),
+        (
+            {
+                "kind": "region",
+                "targets": {
+                    "a": {"region_px": {"m": [0, 0, 4, 4]}, "band_reflectance": {"blue": 0.5}}
+                },
+            },
+            "not a wavelength",
+        ),
+        (
+            {
+                "kind": "region",
+                "targets": {
+                    "a": {"region_px": {"m": [0, 0, 4, 4]}, "band_reflectance": {"475": 1.5}}
+                },
+            },
+            "reflectance in",
+        ),
+        ({"kind": "qr", "qr_text": "RP(", "targets": {}}, "regular expression"),
+    ],
+)
+def test_panel_config_is_validated(data, message):
+    with pytest.raises(ValueError, match=message):
+        PanelConfig.model_validate(data)
+
+
+def test_panel_reflectance_file_is_read_relative_to_panel_toml(tmp_path):
+    (tmp_path / "spectra").mkdir()
+    (tmp_path / "spectra" / "grey.csv").write_text("wavelength_nm,reflectance\n400,0.2\n900,0.3\n")
+    (tmp_path / "panel.toml").write_text(
+        'reference_target = "grey"\n[targets.grey]\ncenter_mm = [60.0, 0.0]\n'
+        'size_mm = [36.0, 36.0]\nreflectance_file = "spectra/grey.csv"\n'
+    )
+    panel = PanelConfig.load(tmp_path / "panel.toml")
+    assert panel.targets["grey"].wavelength_nm == [400.0, 900.0]
+    band = BandSpec("ms650", 650.0, 10.0, ResponseCurve("linear", (1.0,)))
+    assert panel_target_reflectance(panel, band)["grey"] == pytest.approx(0.25)
+    (tmp_path / "spectra" / "grey.csv").unlink()
+    with pytest.raises(ValueError, match="targets.grey.reflectance_file"):
+        PanelConfig.load(tmp_path / "panel.toml")

@@ -16,11 +16,15 @@ with ``p`` the raw DN, ``p_BL`` the black level, ``g = ISO / 100`` and ``t_e`` t
 Negative values are floored to 0. Upstream takes panel statistics on undistorted images
 (:func:`undistort`, OpenCV model with ``getOptimalNewCameraMatrix(alpha=1)``).
 
-To stand in for the multispectral array of phenofuse, :func:`corrected_dn` returns
-``V · R · (p − p_BL) / g`` and :func:`camera_config` a ``rig.toml`` camera whose linear
-response ``DN = c1 · Hlens`` has ``c1 = 2^bits / (a1 · FWHM)``: the phenofuse BRF
-``π · Hlens / (E_band · t)`` then equals MicaSense's reflectance ``π · L / E``
-(``E_band = E · FWHM`` in the band-integral convention of :mod:`phenofuse.io.spectra`).
+In phenofuse terms (docs/methods/radiometry.md#camera-model) this is the camera model
+``DN_c = (p − p_BL) / (g · v · r)`` with the relative sensitivities ``v = 1 / V`` (rig.toml
+``vignetting_polynomial``, ``vignetting_center_px``) and ``r = 1 / R`` (``row_gradient =
+[a2, a3]``), and the linear response ``DN_c = c1 · Hlens`` with ``c1 = 2^bits / (a1 · FWHM)``:
+the phenofuse BRF ``π · Hlens / (E_band · t)`` then equals MicaSense's reflectance
+``π · L / E`` (``E_band = E · FWHM`` in the band-integral convention of
+:mod:`phenofuse.io.spectra`). :func:`camera_config` writes that camera; :func:`corrected_dn`
+is MicaSense's own computation of ``DN_c``, kept independent of the phenofuse chain so that
+each checks the other.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ import tifffile
 from phenofuse.config import CameraConfig
 
 __all__ = [
+    "MICASENSE_SERIAL",
+    "RP02_PANEL",
     "MicaSenseError",
     "MicaSenseImage",
     "MicaSenseMetadata",
@@ -45,6 +51,8 @@ __all__ = [
     "camera_matrix",
     "corrected_dn",
     "distortion_coefficients",
+    "find_qr_code",
+    "left_justified_bits",
     "panel_irradiance",
     "parse_xmp",
     "radiance",
@@ -62,6 +70,21 @@ _NAMESPACES = {
     "http://pix4d.com/1.0/": "Camera",
     "http://micasense.com/DLS/1.0/": "DLS",
 }
+
+
+#: Serial number of a MicaSense calibrated reflectance panel, as its QR code reads
+#: (``RP<version>-<7 digits>-<2 letters>``, e.g. ``RP02-1603036-SC``); upstream's pattern.
+MICASENSE_SERIAL = re.compile(r"RP(\d{2})-\d{7}-\D{2}")
+
+#: Grey area of the MicaSense RP02 panel in its QR code's frame (origin = code centre, x along
+#: the code's top edge, y along its left edge, unit = the code's side): centre and size.
+#: Measured on the real RP02-1603036-SC captures of ``micasense_rededge_2017``: upstream's panel
+#: polygons of the five bands mapped into the frame of the code found by cv2.QRCodeDetector
+#: give centres (0.05-0.06, 1.64-1.69) and sides 1.26-1.35; it agrees with MicaSense's own
+#: reference geometry for panels before version 3 (``micasense/panel.py``: side 1.31 code
+#: sides, centre 1.67 sides from the code's centre). The layout of later panels is not known
+#: here.
+RP02_PANEL = {"center": (0.05, 1.66), "size": (1.30, 1.30)}
 
 
 class MicaSenseError(ValueError):
@@ -114,6 +137,13 @@ class MicaSenseMetadata:
         GPS position.
     capture_id, flight_id, dls_serial, camera_serial : str or None
         Identifiers.
+    camera_model, software : str or None
+        TIFF ``Model`` (``RedEdge``) and ``Software`` (firmware, ``v2.1.2``) tags.
+    rig_relatives_deg : tuple of float or None
+        ``Camera:RigRelatives``: the band's rotation (deg, about x, y, z; MicaSense composes
+        ``Rx·Ry·Rz``) relative to the rig's reference band; None in firmware without it.
+    rig_relatives_reference : int or None
+        ``Camera:RigRelativesReferenceRigCameraIndex`` (0-based band index).
     """
 
     path: str
@@ -143,6 +173,10 @@ class MicaSenseMetadata:
     flight_id: str | None = None
     dls_serial: str | None = None
     camera_serial: str | None = None
+    camera_model: str | None = None
+    software: str | None = None
+    rig_relatives_deg: tuple[float, float, float] | None = None
+    rig_relatives_reference: int | None = None
 
     @property
     def gain(self) -> float:
@@ -249,6 +283,8 @@ def read_micasense_image(path: str | Path) -> MicaSenseImage:
         black = tags["BlackLevel"].value if "BlackLevel" in tags else (0,)
         bits = tags["BitsPerSample"].value
         camera_serial = exif.get("BodySerialNumber")
+        model = tags["Model"].value if "Model" in tags else None
+        software = tags["Software"].value if "Software" in tags else None
 
     def need(name: str):
         if name not in xmp:
@@ -295,6 +331,9 @@ def read_micasense_image(path: str | Path) -> MicaSenseImage:
         v = xmp.get(name)
         return v if isinstance(v, str) else None
 
+    relatives = _floats(xmp.get("Camera:RigRelatives"))
+    reference = text("Camera:RigRelativesReferenceRigCameraIndex")
+
     meta = MicaSenseMetadata(
         path=str(path),
         band_name=str(need("Camera:BandName")),
@@ -323,6 +362,12 @@ def read_micasense_image(path: str | Path) -> MicaSenseImage:
         flight_id=text("MicaSense:FlightId"),
         dls_serial=text("DLS:Serial"),
         camera_serial=str(camera_serial) if camera_serial is not None else None,
+        camera_model=str(model).strip() if model else None,
+        software=str(software).strip() if software else None,
+        rig_relatives_deg=(
+            (relatives[0], relatives[1], relatives[2]) if len(relatives) == 3 else None
+        ),
+        rig_relatives_reference=int(reference) if reference and reference.isdigit() else None,
     )
     return MicaSenseImage(raw=raw, metadata=meta)
 
@@ -400,6 +445,36 @@ def panel_irradiance(mean_radiance: float, panel_reflectance: float) -> float:
     return float(np.pi * mean_radiance / panel_reflectance)
 
 
+def _to_uint8(image: np.ndarray, percentile: float) -> np.ndarray:
+    img = np.asarray(image, dtype=np.float32)
+    lo = float(np.percentile(img, 0.5))
+    hi = float(np.percentile(img, percentile))
+    if not hi > lo:
+        hi = lo + 1.0
+    return np.clip((img - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
+
+
+def find_qr_code(image: np.ndarray) -> tuple[str, np.ndarray] | None:
+    """Find and decode a QR code in a single-band image of any bit depth.
+
+    ``cv2.QRCodeDetector`` on the image stretched to 8 bits (0.5th to 99.5th percentile, then
+    to the maximum when that fails: a bright panel can saturate the first stretch).
+
+    Returns
+    -------
+    (str, numpy.ndarray) or None
+        The decoded text and the 4 x 2 corners (x, y px) in the code's own order: top-left,
+        top-right, bottom-right, bottom-left of the code as printed (whatever its rotation
+        in the image); None when no code is decoded.
+    """
+    detector = cv2.QRCodeDetector()
+    for percentile in (99.5, 100.0):
+        text, points, _ = detector.detectAndDecode(_to_uint8(image, percentile))
+        if text and points is not None:
+            return text, np.asarray(points, dtype=np.float64).reshape(4, 2)
+    return None
+
+
 def camera_matrix(meta: MicaSenseMetadata) -> np.ndarray:
     """OpenCV 3 x 3 intrinsic matrix (px)."""
     f = meta.focal_length_px
@@ -424,15 +499,42 @@ def undistort(image: np.ndarray, meta: MicaSenseMetadata) -> np.ndarray:
     return cv2.remap(np.asarray(image), map1, map2, cv2.INTER_LINEAR)
 
 
-def camera_config(meta: MicaSenseMetadata) -> CameraConfig:
-    """A ``rig.toml`` mono camera for this band, to use with :func:`corrected_dn`.
+def left_justified_bits(raw: np.ndarray, bits_per_sample: int) -> int:
+    """Significant bits of data stored left-justified in ``bits_per_sample``-bit samples:
+    12 when every DN is a multiple of 16 in 16-bit samples (RedEdge), else the container."""
+    values = np.asarray(raw)
+    if not np.issubdtype(values.dtype, np.integer) or values.size == 0:
+        return bits_per_sample
+    low = np.bitwise_or.reduce(values.ravel().astype(np.uint64))
+    zeros = 0
+    while zeros < bits_per_sample - 1 and not (int(low) >> zeros) & 1:
+        zeros += 1
+    return bits_per_sample - zeros
 
-    The response is linear, ``c1 = 2^bits / (a1 · FWHM)`` (DN per J m-2 of band exposure);
-    the pose is left at the origin (register the bands before fusing them).
+
+def camera_config(meta: MicaSenseMetadata, raw: np.ndarray | None = None) -> CameraConfig:
+    """A ``rig.toml`` mono camera for this band: intrinsics, distortion, band, the linear
+    response ``c1 = 2^bits / (a1 · FWHM)`` (DN per J m-2 of band exposure) and the camera
+    model (black level from each image's metadata, vignetting polynomial, row gradient).
+
+    Parameters
+    ----------
+    meta
+        The band's metadata.
+    raw
+        A raw image of the band: when its DN are left-justified (12-bit data in 16-bit
+        samples), ``saturation_dn`` is set to the largest such DN (65520).
+
+    The pose is left at the origin (register the bands before fusing them).
     """
-    a1 = meta.radiometric_calibration[0]
+    a1, a2, a3 = meta.radiometric_calibration
     k1, k2, k3, p1, p2 = meta.distortion
     cx, cy = meta.principal_point_px
+    saturation = None
+    if raw is not None:
+        bits = left_justified_bits(raw, meta.bits_per_sample)
+        if bits < meta.bits_per_sample:
+            saturation = float((2**bits - 1) << (meta.bits_per_sample - bits))
     return CameraConfig(
         kind="mono",
         width=meta.width,
@@ -447,4 +549,9 @@ def camera_config(meta: MicaSenseMetadata) -> CameraConfig:
         bandwidth_nm=meta.fwhm_nm,
         response_model="linear",
         response_coefficients=[2.0**meta.bits_per_sample / (a1 * meta.fwhm_nm)],
+        black_level="metadata",
+        vignetting_polynomial=list(meta.vignetting_polynomial),
+        vignetting_center_px=list(meta.vignetting_center_px),
+        row_gradient=[a2, a3],
+        saturation_dn=saturation,
     )

@@ -26,18 +26,47 @@ WEATHER_COLUMNS = ("time", *WEATHER_CWSI_COLUMNS, "precipitation_mm")
 REFERENCE_COLUMNS = ("plot_id", "date", "variable", "value", "unit")
 
 
-def manifest_columns(sensors: Sequence[str]) -> list[str]:
+#: Per-sensor manifest columns: exposure time (s) and sensor gain (dimensionless, default 1).
+EXPOSURE_PREFIX = "exposure_"
+GAIN_PREFIX = "gain_"
+#: Gain of a sensor whose ``gain_<sensor>`` cell is absent or empty.
+DEFAULT_GAIN = 1.0
+
+
+def manifest_columns(sensors: Sequence[str], gains: bool = False) -> list[str]:
     """The columns of a ``captures.csv`` in their usual order.
 
     :data:`CAPTURE_COLUMNS`, one image column per sensor, one ``exposure_<sensor>`` column per
-    sensor, then :data:`CAPTURE_OPTIONAL`.
+    sensor, with ``gains`` one ``gain_<sensor>`` column per sensor, then
+    :data:`CAPTURE_OPTIONAL`.
     """
     return [
         *CAPTURE_COLUMNS,
         *sensors,
-        *[f"exposure_{s}" for s in sensors],
+        *[f"{EXPOSURE_PREFIX}{s}" for s in sensors],
+        *([f"{GAIN_PREFIX}{s}" for s in sensors] if gains else []),
         *CAPTURE_OPTIONAL,
     ]
+
+
+def parse_gain(value: str) -> float:
+    """Parse a ``gain_<sensor>`` cell: the sensor's analogue gain relative to its
+    calibration (dimensionless; MicaSense ``ISO / 100``); ``""`` gives :data:`DEFAULT_GAIN`.
+
+    Raises
+    ------
+    ValueError
+        When the cell is not a finite number > 0 (the message says what was expected).
+    """
+    if value == "":
+        return DEFAULT_GAIN
+    try:
+        g = float(value)
+    except ValueError:
+        raise ValueError(f"{value!r} is not a number (sensor gain, 1 = as calibrated)") from None
+    if not (g > 0 and g < float("inf")):
+        raise ValueError(f"gain {value} must be a finite number > 0 (1 = as calibrated)")
+    return g
 
 
 class TableError(Exception):

@@ -140,8 +140,9 @@ class RigView:
 
 
 class CaptureView:
-    """The capture as a step sees it: its time, site, exposures and ILS record are recorded
-    when read; its identity and sensor list are free (they are part of every key)."""
+    """The capture as a step sees it: its time, site, exposures, gains, ILS record and image
+    metadata are recorded when read; its identity and sensor list are free (they are part of
+    every key)."""
 
     def __init__(self, capture: Capture, ctx: StepContext):
         self._capture = capture
@@ -187,6 +188,21 @@ class CaptureView:
     def exposure(self, sensor: str) -> float:
         self._ctx.record(f"exposure:{sensor}")
         return self._capture.exposure(sensor)
+
+    def gain(self, sensor: str) -> float:
+        """Sensor gain of the capture (``gain_<sensor>``, 1 when absent); recorded."""
+        self._ctx.record(f"gain:{sensor}")
+        return self._capture.gain(sensor)
+
+    @property
+    def gains(self) -> dict[str, float]:
+        """Sensor name -> gain of every sensor of the capture (1 when absent); recorded."""
+        return {name: self.gain(name) for name in sorted(self._capture.images)}
+
+    def black_level(self, sensor: str) -> float:
+        """Black level in the sensor image's own metadata (DN); records the image file."""
+        self._ctx.record(f"image:{sensor}")
+        return self._capture.black_level(sensor)
 
     def ils(self):
         self._ctx.record("ils")

@@ -8,7 +8,8 @@ A step's cache key is made of two parts:
   and the keys of the upstream steps it declared (``needs`` / ``uses``);
 * the **inputs it actually read**, recorded while it ran by the
   :class:`~phenofuse.pipeline.framework.StepContext` under names such as ``image:ms550``,
-  ``camera:ms550``, ``rig:ddtm``, ``file:/path/earnet.onnx``, ``time``, ``site``.
+  ``camera:ms550``, ``rig:ddtm``, ``file:/path/earnet.onnx``, ``time``, ``site``,
+  ``exposure:ms550``, ``gain:ms550``.
 
 A finished step's marker keeps both. A later run reuses it only when the static part is the
 same *and* every recorded input still has the fingerprint it had (:func:`fingerprint`
@@ -99,8 +100,16 @@ CAMERA_GROUPS: dict[str, tuple[str, ...]] = {
     ),
     "pose": ("position_mm", "rotation_deg"),
     "band": ("band_nm", "bandwidth_nm", "filter_curve"),
-    "bit_depth": ("bit_depth",),
+    "bit_depth": ("bit_depth", "saturation_dn"),
     "response": ("response_model", "response_coefficients"),
+    "dn_model": (
+        "black_level",
+        "dark_current_dn_s",
+        "vignetting_polynomial",
+        "vignetting_center_px",
+        "flat_field",
+        "row_gradient",
+    ),
     "emissivity": ("emissivity",),
     "channel_gains": ("channel_gains",),
     "all": (),
@@ -112,6 +121,7 @@ CAMERA_PROPERTIES = {
     "principal_point": "intrinsics",
     "fov_deg": "intrinsics",
     "max_dn": "bit_depth",
+    "has_dn_model": "dn_model",
 }
 
 
@@ -161,11 +171,15 @@ class Inputs:
             value = {f: jsonable(getattr(cam, f)) for f in fields}
             if "filter_curve" in fields and cam.filter_curve:
                 value["filter_curve_file"] = file_digest(rig_relative(rig, cam.filter_curve))
+            if "flat_field" in fields and cam.flat_field:
+                value["flat_field_file"] = file_digest(rig_relative(rig, cam.flat_field))
             if group == "all":
                 value["extra"] = jsonable(cam.model_extra)
             return value
         if kind == "exposure":
             return cap.exposures.get(arg)
+        if kind == "gain":
+            return cap.gain(arg)
         if kind == "rig":
             value = jsonable(getattr(rig, arg))
             if arg in RIG_FILE_FIELDS:

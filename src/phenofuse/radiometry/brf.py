@@ -1,9 +1,17 @@
 """Digital numbers to bi-directional reflectance factor (docs/methods/radiometry.md#brf,
 thesis Eq. 11–15).
 
-Per band: ``DN -> Hlens`` through the inverse response curve, then
+Per band: the camera model first turns the raw DN into the DN of the response curve
+(:class:`DnCorrection`, docs/methods/radiometry.md#camera-model)::
+
+    DN_c = max(0, (DN − B − D·t) / (g · s(x, y)))
+
+``B`` the black level (DN), ``D`` the dark current (DN s-1), ``g`` the sensor gain of the
+capture, ``s`` the pixel's relative sensitivity (vignetting × row gradient; 1 at the centre);
+then ``DN_c -> Hlens`` through the inverse response curve and
 ``BRF = π · Hlens / (E_band · t)`` with ``E_band`` the band irradiance (W m-2, ILS band-integral
-convention of :mod:`phenofuse.io.spectra`) and ``t`` the exposure time (s).
+convention of :mod:`phenofuse.io.spectra`) and ``t`` the exposure time (s). The defaults
+(B = D = 0, g = 1, s = 1) leave the DN as they are.
 
 Where the band irradiance comes from (:func:`select_irradiance`):
 
@@ -23,44 +31,65 @@ kept, otherwise their mean.
 from __future__ import annotations
 
 import datetime as dt
+import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from dataclasses import field as dc_field
+from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 from zoneinfo import ZoneInfo
 
+import cv2
 import numpy as np
+from scipy.stats import trim_mean
 
 from phenofuse.calibrate.response import (
+    PanelLocation,
     ResponseCurve,
     ResponseFitParams,
+    TargetSample,
     locate_panel,
-    sample_targets,
-    target_reflectance,
+    polygon_mask,
+    target_polygons,
     targets_in_order,
 )
 from phenofuse.config import CameraConfig, PanelConfig
-from phenofuse.io.spectra import Spectrum, SpectrumError, band_integral, read_filter_curve
+from phenofuse.io.micasense import find_qr_code
+from phenofuse.io.spectra import (
+    Spectrum,
+    SpectrumError,
+    band_integral,
+    band_mean,
+    read_filter_curve,
+)
 from phenofuse.params.radiometry import RadiometryParams
 
 __all__ = [
     "BandIrradiance",
     "BandSpec",
     "BrfResult",
+    "DnCorrection",
     "PanelCorrection",
     "PanelObservation",
     "RadiometryUnavailable",
     "apply_panel_correction",
     "brf_band",
+    "camera_sensitivity",
+    "carry_sensitivity",
     "compute_brf",
+    "flat_field_sensitivity",
     "ils_band_irradiance",
+    "locate_panel_targets",
     "observe_panel",
     "panel_band_irradiance",
     "panel_correction",
     "panel_measured_brf",
+    "panel_target_reflectance",
     "qc_messages",
+    "radial_sensitivity",
     "reflectance",
+    "row_sensitivity",
     "select_irradiance",
 ]
 
@@ -169,6 +198,270 @@ def _sorted(bands: Sequence[BandSpec]) -> list[BandSpec]:
 
 
 # --------------------------------------------------------------------------------------
+# Camera model: raw DN -> DN of the response curve
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DnCorrection:
+    """Correction of one camera's raw DN in one capture, before its response curve
+    (docs/methods/radiometry.md#camera-model)::
+
+        DN_c = max(0, (DN − B − D·t) / (g · s(x, y)))
+
+    Attributes
+    ----------
+    black_level_dn : float
+        ``B``, the black level (DN).
+    dark_current_dn_s : float
+        ``D``, dark signal per second of exposure (DN s-1).
+    gain : float
+        ``g``, the sensor gain of the capture relative to the calibration (dimensionless;
+        MicaSense ``ISO / 100``).
+    sensitivity : numpy.ndarray or None
+        ``s``, the relative sensitivity of every pixel of the DN it corrects (same H x W,
+        float32; vignetting × row gradient, 1 at the centre); None = 1.
+    """
+
+    black_level_dn: float = 0.0
+    dark_current_dn_s: float = 0.0
+    gain: float = 1.0
+    sensitivity: np.ndarray | None = dc_field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (self.gain > 0 and np.isfinite(self.gain)):
+            raise ValueError(f"gain must be a finite number > 0, got {self.gain}")
+        if self.black_level_dn < 0 or self.dark_current_dn_s < 0:
+            raise ValueError("black level and dark current must be >= 0 DN")
+
+    @property
+    def is_identity(self) -> bool:
+        """True when the correction leaves the DN unchanged (the thesis rig's defaults)."""
+        return (
+            self.black_level_dn == 0.0
+            and self.dark_current_dn_s == 0.0
+            and self.gain == 1.0
+            and self.sensitivity is None
+        )
+
+    def offset_dn(self, exposure_s: float) -> float:
+        """``B + D·t`` (DN)."""
+        return float(self.black_level_dn + self.dark_current_dn_s * exposure_s)
+
+    def apply(self, dn: np.ndarray, exposure_s: float) -> np.ndarray:
+        """Corrected DN (float32, same shape; NaN stays NaN).
+
+        Parameters
+        ----------
+        dn
+            Raw DN (any numeric dtype).
+        exposure_s
+            Exposure time (s), for the dark current.
+        """
+        d = np.asarray(dn)
+        if self.is_identity:
+            return d
+        out = d.astype(np.float32)
+        offset = self.offset_dn(exposure_s)
+        if offset:
+            out -= np.float32(offset)
+        if self.sensitivity is not None:
+            if np.shape(self.sensitivity) != out.shape[: np.ndim(self.sensitivity)]:
+                raise ValueError(
+                    f"sensitivity map {np.shape(self.sensitivity)} does not match the DN "
+                    f"{out.shape}"
+                )
+            out /= self.sensitivity
+        if self.gain != 1.0:
+            out /= np.float32(self.gain)
+        np.maximum(out, 0.0, out=out, where=np.isfinite(out))
+        return out
+
+
+def radial_sensitivity(
+    shape: tuple[int, int], polynomial: Sequence[float], center_px: Sequence[float]
+) -> np.ndarray:
+    """Radial vignetting as a relative sensitivity ``v(r) = 1 + Σ_{i=1..n} k_i r^i``.
+
+    Parameters
+    ----------
+    shape
+        (H, W) of the image (px).
+    polynomial
+        ``k_1 .. k_n`` (px^-i), MicaSense ``VignettingPolynomial``.
+    center_px
+        (x, y) of the vignetting centre (px).
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 H x W; MicaSense's correction factor ``V`` is ``1 / v``.
+    """
+    return _radial(
+        (int(shape[0]), int(shape[1])),
+        tuple(float(k) for k in polynomial),
+        (float(center_px[0]), float(center_px[1])),
+    ).copy()
+
+
+@lru_cache(maxsize=16)
+def _radial(
+    shape: tuple[int, int], polynomial: tuple[float, ...], center: tuple[float, float]
+) -> np.ndarray:
+    h, w = shape
+    r = np.hypot(
+        np.arange(w, dtype=np.float64)[None, :] - center[0], np.arange(h)[:, None] - center[1]
+    )
+    v = np.polyval(np.array((*polynomial[::-1], 1.0)), r)
+    if not np.all(v > 0):
+        raise ValueError("vignetting polynomial gives a sensitivity <= 0 inside the image")
+    return v.astype(np.float32)
+
+
+def row_sensitivity(height: int, exposure_s: float, row_gradient: Sequence[float]) -> np.ndarray:
+    """Rolling-shutter row gradient ``r(y) = 1 + a2·y/t − a3·y`` (MicaSense's model).
+
+    Parameters
+    ----------
+    height
+        Image rows (px).
+    exposure_s
+        Exposure time ``t`` (s).
+    row_gradient
+        ``(a2, a3)``: a2 in s px-1, a3 in px-1.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 H x 1 relative sensitivity of each row (MicaSense's ``R`` is ``1 / r``).
+    """
+    if not exposure_s > 0:
+        raise ValueError(f"exposure must be > 0 s, got {exposure_s}")
+    a2, a3 = (float(a) for a in row_gradient)
+    y = np.arange(height, dtype=np.float64)[:, None]
+    r = 1.0 + a2 * y / exposure_s - a3 * y
+    if not np.all(r > 0):
+        raise ValueError("row gradient gives a sensitivity <= 0 inside the image")
+    return r.astype(np.float32)
+
+
+def flat_field_sensitivity(flat: np.ndarray, window_fraction: float = 0.1) -> np.ndarray:
+    """Relative sensitivity from a flat-field image, 1 at the image centre.
+
+    Parameters
+    ----------
+    flat
+        H x W image of a uniform, evenly lit target (dark-subtracted), any scale.
+    window_fraction
+        Side of the central square whose median is the normalisation, as a share of the
+        image's smaller side.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 H x W (``flat / median(central window)``).
+
+    Raises
+    ------
+    ValueError
+        Not a 2-D image, or a pixel <= 0 (a dead pixel divides by zero).
+    """
+    f = np.asarray(flat, dtype=np.float64)
+    if f.ndim == 3 and f.shape[2] == 1:
+        f = f[..., 0]
+    if f.ndim != 2:
+        raise ValueError(f"flat field must be a single-band H x W image, got shape {f.shape}")
+    if not np.all(np.isfinite(f)) or f.min() <= 0:
+        raise ValueError("flat field has pixels <= 0 or not finite")
+    h, w = f.shape
+    half = max(1, round(min(h, w) * window_fraction / 2))
+    centre = f[h // 2 - half : h // 2 + half, w // 2 - half : w // 2 + half]
+    return (f / float(np.median(centre))).astype(np.float32)
+
+
+def camera_sensitivity(
+    camera: CameraConfig, exposure_s: float, flat_field: np.ndarray | None = None
+) -> np.ndarray | None:
+    """Relative sensitivity ``s = v · r`` of every pixel of a camera's own image.
+
+    Parameters
+    ----------
+    camera
+        Its ``rig.toml`` entry (``vignetting_polynomial`` / ``vignetting_center_px`` or
+        ``flat_field``, ``row_gradient``).
+    exposure_s
+        Exposure time (s), for the row gradient.
+    flat_field
+        The image named by ``camera.flat_field`` (the caller reads it).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        float32 H x W, or None when the camera has neither vignetting nor row gradient.
+
+    Raises
+    ------
+    ValueError
+        ``flat_field`` is set but no image was given, or its size differs from the camera's.
+    """
+    shape = (camera.height, camera.width)
+    s: np.ndarray | None = None
+    if camera.vignetting_polynomial is not None:
+        center = camera.vignetting_center_px or camera.principal_point
+        s = radial_sensitivity(shape, camera.vignetting_polynomial, center)
+    elif camera.flat_field:
+        if flat_field is None:
+            raise ValueError(f"flat field {camera.flat_field} not given")
+        s = flat_field_sensitivity(flat_field)
+        if s.shape != shape:
+            raise ValueError(
+                f"flat field {camera.flat_field} is {s.shape[1]} x {s.shape[0]} px, the camera "
+                f"{camera.width} x {camera.height}"
+            )
+    if camera.row_gradient is not None:
+        r = row_sensitivity(camera.height, exposure_s, camera.row_gradient)
+        s = np.broadcast_to(r, shape).copy() if s is None else s * r
+    return s
+
+
+def carry_sensitivity(
+    sensitivity: np.ndarray,
+    homography: np.ndarray,
+    shape: tuple[int, int],
+    offset_px: tuple[int, int] = (0, 0),
+) -> np.ndarray:
+    """A slave camera's sensitivity map in the master frame.
+
+    Parameters
+    ----------
+    sensitivity
+        H_s x W_s map in the slave's own image.
+    homography
+        3 x 3 slave px -> master px (e.g. the rig's plane homography at the registration
+        distance).
+    shape
+        (H, W) of the master-frame DN it will correct.
+    offset_px
+        (x0, y0) of that DN's crop in the full master image.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 H x W (bilinear; outside the slave image the nearest edge value).
+    """
+    x0, y0 = offset_px
+    shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    h, w = shape[:2]
+    return cv2.warpPerspective(
+        np.asarray(sensitivity, np.float32),
+        shift @ np.asarray(homography, np.float64),
+        (w, h),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+
+
+# --------------------------------------------------------------------------------------
 # Band irradiance
 # --------------------------------------------------------------------------------------
 
@@ -223,8 +516,9 @@ class PanelObservation:
     time : datetime.datetime
         Capture time (timezone-aware).
     target_dn : dict
-        Sensor name -> DN of the reference target (trimmed mean of its central part by
-        default, ``ResponseFitParams.statistic``).
+        Sensor name -> corrected DN (camera model applied, :class:`DnCorrection`) of the
+        reference target (trimmed mean of its central part by default,
+        ``ResponseFitParams.statistic``).
     exposure_s : dict
         Sensor name -> exposure time (s).
     reflectance : dict
@@ -238,6 +532,111 @@ class PanelObservation:
     reflectance: dict[str, float]
 
 
+def panel_target_reflectance(panel: PanelConfig, band: BandSpec) -> dict[str, float]:
+    """Theoretical band reflectance of every panel target that has one for this band.
+
+    A target's ``band_reflectance`` entry whose wavelength lies within half the band's width
+    of its centre (the nearest such entry) comes first; otherwise the band mean of its
+    spectrum (ideal or measured filter, :func:`~phenofuse.io.spectra.band_mean`).
+
+    Returns
+    -------
+    dict
+        Target name -> reflectance (0-1); targets with neither are left out.
+    """
+    out: dict[str, float] = {}
+    for name, t in panel.targets.items():
+        entries = [
+            (abs(float(k) - band.band_nm), v)
+            for k, v in t.band_reflectance.items()
+            if abs(float(k) - band.band_nm) <= band.bandwidth_nm / 2.0
+        ]
+        if entries:
+            out[name] = float(min(entries)[1])
+        elif t.has_spectrum:
+            spectrum = Spectrum(np.array(t.wavelength_nm), np.array(t.reflectance))
+            try:
+                out[name] = band_mean(spectrum, band.band_nm, band.bandwidth_nm, band.filter_curve)
+            except ValueError:
+                continue  # the spectrum does not cover the band
+    return out
+
+
+def _code_corners(side: float) -> np.ndarray:
+    s = side / 2.0
+    return np.array([[-s, -s], [s, -s], [s, s], [-s, s]], dtype=np.float64)
+
+
+def locate_panel_targets(
+    image: np.ndarray, panel: PanelConfig, camera: str, sample_fraction: float = 1.0
+) -> dict[str, np.ndarray] | None:
+    """The image polygon of every panel target in one band image.
+
+    Parameters
+    ----------
+    image
+        H x W image of the panel (any numeric dtype).
+    panel
+        Panel description: ``kind`` says how it is found (ArUco marker, QR code, or fixed
+        ``region_px`` per camera).
+    camera
+        Sensor name of the image (for ``region_px``).
+    sample_fraction
+        Share of each target side kept about its centre (ArUco and QR panels; a region is
+        used as given).
+
+    Returns
+    -------
+    dict or None
+        Target name -> 4 x 2 polygon (x, y px); None when the marker or code is not found or
+        no target has a region in this camera.
+    """
+    if panel.kind == "region":
+        polygons = {
+            name: np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64) - 0.5
+            for name, t in panel.targets.items()
+            if camera in t.region_px
+            for x0, y0, x1, y1 in [t.region_px[camera]]
+        }
+        return polygons or None
+    if panel.kind == "qr":
+        found = find_qr_code(image)
+        if found is None or (panel.qr_text and not re.search(panel.qr_text, found[0])):
+            return None
+        corners = found[1]
+        h = cv2.getPerspectiveTransform(
+            _code_corners(panel.marker_size_mm).astype(np.float32), corners.astype(np.float32)
+        )
+        location = PanelLocation(homography=h, marker_corners_px=corners)
+    else:
+        location = locate_panel(image, panel)
+        if location is None:
+            return None
+    return target_polygons(location, panel, sample_fraction)
+
+
+def _sample_polygons(
+    image: np.ndarray, polygons: Mapping[str, np.ndarray], max_dn: float, p: ResponseFitParams
+) -> dict[str, TargetSample]:
+    """Statistics of every target polygon (as :func:`~phenofuse.calibrate.response.
+    sample_targets`, for polygons found any way)."""
+    img = np.asarray(image)
+    out: dict[str, TargetSample] = {}
+    for name, poly in polygons.items():
+        values = img[polygon_mask(img.shape, poly)].astype(np.float64)
+        values = values[np.isfinite(values)]
+        if values.size == 0:
+            continue
+        out[name] = TargetSample(
+            median_dn=float(np.median(values)),
+            mean_dn=float(values.mean()),
+            n_pixels=int(values.size),
+            saturated_share=float(np.mean(values >= p.saturation_fraction * max_dn)),
+            trimmed_mean_dn=float(trim_mean(values, p.trim_fraction)),
+        )
+    return out
+
+
 def observe_panel(
     images: Mapping[str, np.ndarray],
     exposure_s: Mapping[str, float],
@@ -246,29 +645,35 @@ def observe_panel(
     capture_id: str,
     time: dt.datetime,
     sampling: ResponseFitParams | None = None,
+    corrections: Mapping[str, DnCorrection] | None = None,
 ) -> PanelObservation:
     """Locate the panel in every band image of a panel capture and sample its reference
-    target (docs/methods/radiometry.md#panel-correction).
+    target (docs/methods/radiometry.md#panels).
 
     Parameters
     ----------
     images
-        Sensor name -> H x W DN image of the panel capture (each camera's own frame).
+        Sensor name -> H x W raw DN image of the panel capture (each camera's own frame).
     exposure_s
         Sensor name -> exposure time (s).
     bands
         The bands to observe.
     panel
-        Panel layout; ``panel.reference_target`` names the target used.
+        Panel description (:func:`locate_panel_targets`); ``panel.reference_target`` names
+        the target used.
     capture_id, time
         Identify the panel capture.
     sampling
         Target sampling parameters (share of the target side kept, saturation level).
+    corrections
+        Sensor name -> camera model of the capture in the camera's own frame: the target DN
+        are taken on the corrected image, the saturation test on the raw one.
 
     Returns
     -------
     PanelObservation
-        Bands where the panel is not found, or the target is saturated, are left out.
+        Bands where the panel is not found, the reference target has no reflectance for the
+        band, or it is saturated, are left out.
     """
     ref = panel.reference_target
     if ref not in panel.targets:
@@ -280,12 +685,23 @@ def observe_panel(
     for b in bands:
         if b.name not in images or b.name not in exposure_s:
             continue
-        location = locate_panel(images[b.name], panel)
-        if location is None:
+        polygons = locate_panel_targets(images[b.name], panel, b.name, p.sample_fraction)
+        if polygons is None:
             continue
         full = b.max_dn if b.max_dn is not None else float("inf")
-        samples = sample_targets(images[b.name], location, panel, full, p)
-        rho_all = target_reflectance(panel, b.band_nm, b.bandwidth_nm, b.filter_curve)
+        samples = _sample_polygons(images[b.name], polygons, full, p)
+        corr = (corrections or {}).get(b.name)
+        if corr is not None and not corr.is_identity:
+            dn_c = corr.apply(images[b.name], float(exposure_s[b.name]))
+            corrected = _sample_polygons(dn_c, polygons, float("inf"), p)
+            samples = {
+                name: replace(c, saturated_share=samples[name].saturated_share)
+                for name, c in corrected.items()
+                if name in samples
+            }
+        rho_all = panel_target_reflectance(panel, b)
+        if ref not in rho_all:
+            continue
         if p.check_order and not targets_in_order(samples, rho_all, p):
             continue
         s = samples.get(ref)
@@ -395,21 +811,26 @@ def brf_band(
     exposure_s: float,
     e_band_w_m2: float,
     max_dn: float | None = None,
+    correction: DnCorrection | None = None,
 ) -> np.ndarray:
-    """BRF of one band: ``π · f⁻¹(DN) / (E_band · t)``.
+    """BRF of one band: ``π · f⁻¹(DN_c) / (E_band · t)``, ``DN_c`` the corrected DN.
 
     Parameters
     ----------
     dn
-        H x W digital numbers.
+        H x W raw digital numbers.
     curve
-        The camera response ``DN = f(Hlens)``.
+        The camera response ``DN_c = f(Hlens)``.
     exposure_s
         Exposure time (s).
     e_band_w_m2
         Band irradiance (W m-2).
     max_dn
-        Full scale; pixels at or above it are saturated and get NaN. None = no test.
+        Full scale of the raw DN; pixels at or above it are saturated and get NaN. None = no
+        test.
+    correction
+        Black level, dark current, gain and sensitivity of the camera in this capture
+        (:class:`DnCorrection`); None = the DN are used as they are.
 
     Returns
     -------
@@ -422,7 +843,8 @@ def brf_band(
         )
     scale = np.float32(np.pi / (e_band_w_m2 * exposure_s))
     d = np.asarray(dn)
-    out = curve.hlens(d, dtype=np.float32)
+    dc = d if correction is None else correction.apply(d, exposure_s)
+    out = curve.hlens(dc, dtype=np.float32)
     out *= scale
     if max_dn is not None:
         out[d >= max_dn] = np.nan
@@ -629,13 +1051,15 @@ def compute_brf(
     bands: Sequence[BandSpec],
     irradiance: BandIrradiance,
     params: RadiometryParams | None = None,
+    corrections: Mapping[str, DnCorrection] | None = None,
 ) -> tuple[np.ndarray, list[BandSpec]]:
     """BRF stack of the bands present in ``dn``, ascending wavelength.
 
     Parameters
     ----------
     dn
-        Sensor name -> H x W digital numbers (registered to the master frame, same shape).
+        Sensor name -> H x W raw digital numbers (registered to the master frame, same
+        shape).
     exposure_s
         Sensor name -> exposure time (s).
     bands
@@ -644,6 +1068,8 @@ def compute_brf(
         Band irradiance per sensor.
     params
         Stage parameters (saturation masking).
+    corrections
+        Sensor name -> :class:`DnCorrection` in the frame of ``dn`` (bands left out: none).
 
     Returns
     -------
@@ -673,6 +1099,7 @@ def compute_brf(
             float(exposure_s[b.name]),
             irradiance.e_band_w_m2[b.name],
             b.max_dn if p.mask_saturated else None,
+            (corrections or {}).get(b.name),
         )
     return out, used
 
@@ -698,12 +1125,13 @@ def reflectance(
     correction: PanelCorrection | None = None,
     params: RadiometryParams | None = None,
     timezone: str = "UTC",
+    corrections: Mapping[str, DnCorrection] | None = None,
 ) -> BrfResult:
     """BRF maps of one capture, from DN to per-date corrected reflectance.
 
     Parameters
     ----------
-    dn, exposure_s, bands
+    dn, exposure_s, bands, corrections
         See :func:`compute_brf`.
     time
         Capture time (timezone-aware).
@@ -732,7 +1160,7 @@ def reflectance(
     p = params or RadiometryParams()
     present = [b for b in bands if b.name in dn]
     irr = select_irradiance(time, present, ils, panels, p, timezone)
-    brf, used = compute_brf(dn, exposure_s, present, irr, p)
+    brf, used = compute_brf(dn, exposure_s, present, irr, p, corrections)
     names = tuple(b.name for b in used)
     qc: list[str] = [irr.qc] if irr.qc else []
     applied: dict[str, float] = {}

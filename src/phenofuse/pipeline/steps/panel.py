@@ -7,6 +7,7 @@ from zoneinfo import ZoneInfo
 from phenofuse.io.images import InputError
 from phenofuse.pipeline.framework import Step, StepContext, StepOutput, StepSkipped, TraitValue
 from phenofuse.pipeline.steps._common import band_specs
+from phenofuse.pipeline.steps.brf import dn_corrections
 from phenofuse.qc import Qc
 from phenofuse.radiometry import (
     RadiometryUnavailable,
@@ -30,15 +31,37 @@ def panel_step(ctx: StepContext) -> StepOutput:
     bands, qc = band_specs(ctx)
     images = {b.name: ctx.image(b.name) for b in bands}
     cap = ctx.capture
-    obs = observe_panel(images, cap.exposures, bands, panel, cap.capture_id, cap.time)
+    out = StepOutput(qc=qc)
+    exposures = cap.exposures
+    timed = [b for b in bands if b.name in exposures]
+    corrections = dn_corrections(ctx, timed, exposures, out)
+    bands = [b for b in bands if b.name not in exposures or b.name in corrections]
+    obs = observe_panel(
+        images, exposures, bands, panel, cap.capture_id, cap.time, corrections=corrections
+    )
     if not obs.target_dn:
+        what, fix = {
+            "aruco": (
+                f"the panel's ArUco marker {panel.marker_id} was found",
+                "check marker_id and aruco_dictionary in panel.toml",
+            ),
+            "qr": (
+                "the panel's QR code"
+                + (f" matching {panel.qr_text!r}" if panel.qr_text else "")
+                + " was decoded",
+                "check qr_text in panel.toml, and that the code is sharp and in view",
+            ),
+            "region": (
+                "a region_px of the reference target is given",
+                "give [targets.NAME] region_px for the cameras of the capture",
+            ),
+        }[panel.kind]
         raise InputError(
             "panel_not_found",
-            f"capture {cap.capture_id}: the panel's ArUco marker {panel.marker_id} was found "
-            "in no band",
-            fix="check marker_id and aruco_dictionary in panel.toml",
+            f"capture {cap.capture_id}: {what} in no band (or the reference target "
+            f"{panel.reference_target!r} has no reflectance for the bands, or is saturated)",
+            fix=fix,
         )
-    out = StepOutput(qc=qc)
     missing = [b.name for b in bands if b.name not in obs.target_dn]
     if missing:
         out.qc.append(
@@ -82,7 +105,7 @@ STEP = Step(
     sensors=(("master",),),
     kinds=("panel",),
     context=("panel_config",),
-    version="1",
+    version="2",
     traits=("panel_brf_<nm>",),
     description="reference-target DN and BRF of panel captures (per-date correction)",
 )
