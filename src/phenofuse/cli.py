@@ -33,6 +33,11 @@ calibrate_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(calibrate_app, name="calibrate")
+import_app = typer.Typer(
+    help="Write a campaign folder from another instrument's files (MicaSense, ...).",
+    no_args_is_help=True,
+)
+app.add_typer(import_app, name="import")
 
 out = Console()
 err = Console(stderr=True)
@@ -226,10 +231,39 @@ ModelOpt = Annotated[
 ]
 
 
-def _ear_detector(model: Path | None, tiling: str):
+TilingOpt = Annotated[
+    str,
+    typer.Option(
+        help="auto (tiles chosen from the image size and --gsd-mm so that ears reach the "
+        "detector at its training scale), grid (thesis 2 x 2), overlap or none"
+    ),
+]
+GsdOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--gsd-mm",
+        help="Ground sampling at the ear layer, mm per image pixel (2 d tan(HFOV/2) / width "
+        "at distance d), for --tiling auto; default: the image's pixels are taken to be at "
+        "the training scale (as GWHD's are)",
+        min=0.001,
+    ),
+]
+
+
+def _ear_detector(model: Path | None, tiling: str, gsd_mm: float | None = None):
+    from pydantic import ValidationError
+
     from phenofuse.ears import EarModelError, EarParams, make_detector
 
-    params = EarParams(tiling=tiling, **({"model_path": str(model)} if model else {}))
+    try:
+        params = EarParams(
+            tiling=tiling,
+            tiling_ground_sampling_mm=gsd_mm,
+            **({"model_path": str(model)} if model else {}),
+        )
+    except ValidationError as exc:
+        err.print(f"[red]error[/]: --tiling {escape(tiling)}: auto, grid, overlap or none")
+        raise typer.Exit(2) from exc
     try:
         return params, make_detector(params)
     except EarModelError as exc:
@@ -237,23 +271,32 @@ def _ear_detector(model: Path | None, tiling: str):
         raise typer.Exit(2) from exc
 
 
+def _tiling_warnings(warnings) -> None:
+    """Print each distinct mis-scaled tiling warning once."""
+    for w in dict.fromkeys(warnings):
+        err.print(f"[yellow]warning[/]: {escape(w)}", highlight=False)
+
+
 @ears_app.command("detect")
 def ears_detect(
     images: Annotated[list[Path], typer.Argument(help="Image files (TIFF, PNG, JPEG)")],
     out: Annotated[Path, typer.Option("--out", help="Folder for <image stem>.json")],
     model: ModelOpt = None,
-    tiling: Annotated[str, typer.Option(help="grid (thesis 2 x 2), overlap or none")] = "grid",
+    tiling: TilingOpt = "auto",
+    gsd_mm: GsdOpt = None,
 ) -> None:
-    """Detect ears; write {"boxes": [[x0, y0, x1, y1, score], ...], "count": N} per image."""
+    """Detect ears; write {"boxes": [[x0, y0, x1, y1, score], ...], "count": N, "tiling":
+    {...}} per image."""
     from phenofuse.ears import EarImageError, detect_images
     from phenofuse.io.images import write_json
 
-    params, detector = _ear_detector(model, tiling)
+    params, detector = _ear_detector(model, tiling, gsd_mm)
     try:
         results = detect_images(images, detector, params)
     except EarImageError as exc:
         err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
         raise typer.Exit(2) from exc
+    _tiling_warnings(r["tiling"]["warning"] for r in results.values() if r["tiling"]["warning"])
     for path, result in results.items():
         write_json(out / f"{Path(path).stem}.json", result)
     err.print(f"{len(results)} image(s): {sum(r['count'] for r in results.values())} ears -> {out}")
@@ -265,18 +308,72 @@ def ears_evaluate(
     labels: Annotated[Path, typer.Option("--labels", help="Label file or folder")],
     format: Annotated[str, typer.Option("--format", help="gwhd, yolo or coco")] = "gwhd",
     model: ModelOpt = None,
-    tiling: Annotated[str, typer.Option(help="grid, overlap or none (GWHD tiles: none)")] = "none",
+    tiling: TilingOpt = "auto",
+    gsd_mm: GsdOpt = None,
 ) -> None:
     """Detection metrics (TP/FP/FN at IoU 0.5, P, R, F1, AP@0.5, mAP@0.5:0.75) as JSON."""
     from phenofuse.ears import evaluate_folder
 
-    params, detector = _ear_detector(model, tiling)
-    print(json.dumps(evaluate_folder(images, labels, format, detector, params), indent=2))
+    params, detector = _ear_detector(model, tiling, gsd_mm)
+    res = evaluate_folder(images, labels, format, detector, params)
+    _tiling_warnings(res["warnings"])
+    print(json.dumps(res, indent=2))
+
+
+@import_app.command("micasense")
+def import_micasense_cmd(
+    src_dir: Annotated[
+        Path, typer.Argument(help="Folder of MicaSense IMG_NNNN_B.tif files (searched recursively)")
+    ],
+    out_dir: Annotated[Path, typer.Option("--out", help="Campaign folder to write")],
+    panel_reflectance: Annotated[
+        str | None,
+        typer.Option(
+            "--panel-reflectance",
+            help="Panel reflectance per band centre, NM=R,...: e.g. "
+            "475=0.67,560=0.69,668=0.68,840=0.61,717=0.67 (the panel's calibration sheet)",
+        ),
+    ] = None,
+    copy: Annotated[bool, typer.Option(help="Copy the images into the campaign folder")] = False,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing campaign.toml")] = False,
+) -> None:
+    """Write campaign.toml, rig.toml (camera model from the metadata), captures.csv (exposure,
+    gain, panel captures found by their QR code), panel.toml, plots.csv; list what could not
+    be filled in. Exit status 2 when nothing could be imported."""
+    from phenofuse.io.importers import ImportError_, import_micasense, parse_panel_reflectance
+
+    try:
+        rho = parse_panel_reflectance(panel_reflectance) if panel_reflectance else None
+        report = import_micasense(src_dir, out_dir, rho, copy_images=copy, overwrite=force)
+    except (ImportError_, ValueError) as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(2) from exc
+    n_panel = len(report.panel_captures)
+    serials = ", ".join(sorted(set(report.panel_captures.values()))) or "none"
+    out.print(
+        f"{len(report.captures)} captures ({n_panel} panel: {serials}); cameras "
+        f"{', '.join(report.sensors)}, master {report.master}",
+        highlight=False,
+    )
+    for path in report.written:
+        out.print(f"wrote {escape(path)}", highlight=False)
+    for line in report.skipped:
+        err.print(f"[yellow]skipped[/]: {escape(line)}", highlight=False)
+    if report.missing:
+        out.print("not filled in from the metadata:", highlight=False)
+        for line in report.missing:
+            out.print(f"  - {escape(line)}", highlight=False)
+    for p in sorted(report.problems, key=lambda p: (p.severity != "error", p.file)):
+        _print_problem(p)
+    errors = sum(p.severity == "error" for p in report.problems)
+    verdict = f"[red]{errors} validation error(s)[/]" if errors else "[green]valid[/]"
+    err.print(f"{verdict}: run 'phenofuse run {escape(str(report.campaign))}'")
 
 
 def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
     from phenofuse.calibrate.cli_ddtm import ddtm
+    from phenofuse.calibrate.cli_poses import poses
     from phenofuse.calibrate.cli_response import response
     from phenofuse.calibrate.cli_stereo import intrinsics, stereo
     from phenofuse.calibrate.white_balance import white_balance
@@ -290,6 +387,7 @@ def _register_stage_commands() -> None:
     calibrate_app.command("response")(response)
     calibrate_app.command("intrinsics")(intrinsics)
     calibrate_app.command("stereo")(stereo)
+    calibrate_app.command("poses")(poses)
     calibrate_app.command("white-balance")(white_balance)
     ears_app.command("simdata")(simdata)
     ears_app.command("train")(train)

@@ -236,8 +236,9 @@ def test_detect_images_errors_and_empty(tmp_path, onnx_graphs):
     assert res[str(good)]["count"] == 1
     np.testing.assert_allclose(res[str(good)]["boxes"][0], [462, 482, 562, 542, 0.9], atol=1e-6)
     pe = EarParams(model_path=str(empty_model), tiling="none")
-    seg = detect_images([good], YoloOnnxDetector(pe), pe, segment=True)
-    assert seg[str(good)] == {"boxes": [], "count": 0, "corrected_count": 0, "masks_rejected": 0}
+    seg = detect_images([good], YoloOnnxDetector(pe), pe, segment=True)[str(good)]
+    assert seg.pop("tiling")["requested"] == "none"  # the tiling used, recorded
+    assert seg == {"boxes": [], "count": 0, "corrected_count": 0, "masks_rejected": 0}
     corrupt = tmp_path / "corrupt.jpg"
     corrupt.write_bytes(b"\xff\xd8\xff garbage")
     for bad in (corrupt, tmp_path / "zero.png", tmp_path / "missing.png"):

@@ -168,7 +168,7 @@ def test_rejection_rule_on_shapes():
 
 
 def test_junction_fill_joins_close_parts_only():
-    tiles = make_tiles((100, 200), EarParams(tile_grid=[2, 1], tile_resize=None))
+    tiles = make_tiles((100, 200), EarParams(tiling="grid", tile_grid=[2, 1], tile_resize=None))
     m = np.zeros((100, 200), bool)
     m[10:20, 80:97] = True  # ear part left of x = 100, 3 px short of it
     m[10:20, 104:120] = True  # right part: 7 px gap in all
@@ -180,13 +180,13 @@ def test_junction_fill_joins_close_parts_only():
     assert not out[50:60, 95:106].any()
     assert (out[80:90] == m[80:90]).all()
     # a horizontal junction: transposed case
-    tiles_v = make_tiles((200, 100), EarParams(tile_grid=[1, 2], tile_resize=None))
+    tiles_v = make_tiles((200, 100), EarParams(tiling="grid", tile_grid=[1, 2], tile_resize=None))
     out_t, n_t = fill_junction(m.T.copy(), tiles_v, 10)
     assert n_t == n and (out_t == out.T).all()
 
 
 def test_count_correction_for_a_cut_ear():
-    p = EarParams(tile_grid=[2, 1], tile_resize=None)
+    p = EarParams(tiling="grid", tile_grid=[2, 1], tile_resize=None)
     tiles = make_tiles((100, 200), p)
     left = np.ones((10, 15), bool)
     masks = [
@@ -251,7 +251,7 @@ def test_ears_capture_on_a_synthetic_2560_x_2048_canopy(blob_detector):
     depth = np.full((1024, 1280), 1.9, np.float32)
     small = cv2.resize(truth, (1280, 1024), interpolation=cv2.INTER_NEAREST) > 0
     depth[small] = 1.45
-    p = EarParams(segment_channel="lab_b")
+    p = EarParams(tiling="grid", segment_channel="lab_b")  # the thesis' quarters
     res = ears_capture(img, blob_detector(p), p, depth, hfov_deg=44.3, vfov_deg=33.6)
     # the blob detector sees the yellow ears in the red channel (200 vs 40)
     assert res.count == 40 + 5  # five ears cut by a junction are two boxes each
@@ -261,7 +261,11 @@ def test_ears_capture_on_a_synthetic_2560_x_2048_canopy(blob_detector):
     assert res.density.source == "stereo" and res.density.distance_m == pytest.approx(1.5)
     assert res.density.density_m2 == pytest.approx(40 / footprint_m2(1.5, 44.3, 33.6))
     s = res.summary()
-    assert s["corrected_count"] == 40 and len(s["boxes"]) == 45 and s["qc"] == []
+    assert s["corrected_count"] == 40 and len(s["boxes"]) == 45
+    # the forced quarters at this depth (10th percentile 1.9 m: 0.61 mm per pixel) would
+    # bring ears to a real detector at 0.42 x its training scale: flagged
+    assert s["qc"] == ["ear_tiling_misscaled:grid:0.42:stereo"]
+    assert s["tiling"]["mode"] == "grid" and s["tiling"]["grid"] == [2, 2]
 
 
 def test_grabcut_in_a_dense_cluster_uses_neighbour_boxes():

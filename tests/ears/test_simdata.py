@@ -76,7 +76,7 @@ def test_simulated_image_truth_is_consistent(tiny_sim):
 
 def test_yolo_dataset_round_trip(tiny_sim, tmp_path):
     (im,) = tiny_sim
-    n = write_yolo_dataset(iter(tiny_sim), tmp_path, EarParams())
+    n = write_yolo_dataset(iter(tiny_sim), tmp_path, EarParams(tiling="grid"))
     assert n == 4  # the thesis' 2 x 2 grid
     items = load_folder(tmp_path)
     assert len(items) == 4 and all(it.rgb.shape == (1024, 1024, 3) for it in items)
@@ -99,7 +99,7 @@ def test_yolo_dataset_round_trip(tiny_sim, tmp_path):
 def quarters(im):
     from phenofuse.ears.tiling import make_tiles
 
-    return make_tiles(im.rgb.shape, EarParams())
+    return make_tiles(im.rgb.shape, EarParams(tiling="grid"))
 
 
 def test_random_sample_moves_the_mask_with_the_image():
@@ -142,7 +142,7 @@ def test_centre_point_targets():
 
 
 def test_random_sample_keeps_boxes_in_the_crop(tiny_sim, tmp_path):
-    write_yolo_dataset(iter(tiny_sim), tmp_path, EarParams())
+    write_yolo_dataset(iter(tiny_sim), tmp_path, EarParams(tiling="grid"))
     item = load_folder(tmp_path)[0]
     rng = np.random.default_rng(0)
     for _ in range(5):

@@ -12,7 +12,7 @@ from phenofuse.ears.tiling import overlap_starts, tile_image, tile_to_image
 
 
 def test_thesis_tiles_of_a_2560_x_2048_capture():
-    tiles = make_tiles((2048, 2560, 3), EarParams())
+    tiles = make_tiles((2048, 2560, 3), EarParams(tiling="grid"))
     assert [(t.x0, t.y0, t.x1, t.y1) for t in tiles] == [
         (0, 0, 1280, 1024),
         (1280, 0, 2560, 1024),
@@ -59,7 +59,7 @@ def test_detect_ears_thesis_tiles_maps_boxes_back(blob_detector):
         ]
     )
     img = scene((2048, 2560), truth)
-    p = EarParams()
+    p = EarParams(tiling="grid")
     det = detect_ears(img, blob_detector(p), p)
     assert det.tile_counts == (1, 1, 1, 1)
     order = np.argsort(det.boxes[:, 0] + 10 * det.boxes[:, 1])

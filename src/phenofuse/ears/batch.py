@@ -71,7 +71,9 @@ def detect_images(
         Image files.
     detector : EarDetector
     params : EarParams
-        Tiling and merging parameters (:func:`phenofuse.ears.detect_ears`).
+        Tiling and merging parameters (:func:`phenofuse.ears.detect_ears`); with ``tiling =
+        "auto"`` the tiles come from each image's size and ``tiling_ground_sampling_mm``
+        (:func:`phenofuse.ears.tiling.plan_tiling`).
     segment : bool
         Also segment the boxes and give the junction-corrected count
         (:func:`phenofuse.ears.ears_capture`, density from the default distance).
@@ -79,8 +81,10 @@ def detect_images(
     Returns
     -------
     dict
-        ``{str(path): {"boxes": [[x0, y0, x1, y1, score], ...], "count": N}}`` (pixels of
-        the file), with ``"corrected_count"`` and ``"masks_rejected"`` when ``segment``.
+        ``{str(path): {"boxes": [[x0, y0, x1, y1, score], ...], "count": N, "tiling":
+        {...}}}`` (pixels of the file; ``tiling`` is :meth:`TilingPlan.summary`, with a
+        ``warning`` when a forced tiling is mis-scaled), with ``"corrected_count"`` and
+        ``"masks_rejected"`` when ``segment``.
 
     Raises
     ------
@@ -92,17 +96,19 @@ def detect_images(
         img = read_rgb(p)
         if segment:
             res = ears_capture(img, detector, params, None, hfov_deg=90.0, vfov_deg=90.0)
-            boxes = res.boxes
+            boxes, plan = res.boxes, res.tiling
             entry = {
                 "corrected_count": int(res.corrected_count),
                 "masks_rejected": int((~res.accepted).sum()),
             }
         else:
-            boxes = detect_ears(img, detector, params).boxes
+            det = detect_ears(img, detector, params)
+            boxes, plan = det.boxes, det.plan
             entry = {}
         out[str(p)] = {
             "boxes": [[float(v) for v in b] for b in boxes],
             "count": len(boxes),
+            "tiling": plan.summary(),
             **entry,
         }
     return out
@@ -127,8 +133,8 @@ def evaluate_folder(
     fmt : {"gwhd", "yolo", "coco"}
     detector : EarDetector
     params : EarParams
-        Tiling / merging used on each image (GWHD-scale 1024 x 1024 images want
-        ``tiling = "none"``).
+        Tiling / merging used on each image (the default ``tiling = "auto"`` chooses the
+        tiles from each image's size and ``tiling_ground_sampling_mm``).
     iou_threshold : float
         IoU of the TP / FP / FN counts.
 
@@ -136,7 +142,9 @@ def evaluate_folder(
     -------
     dict
         :func:`phenofuse.ears.metrics.evaluate_predictions` plus ``"labels"``, ``"format"``,
-        ``"images_dir"`` and ``"missing_images"`` (labelled names without a file).
+        ``"images_dir"``, ``"missing_images"`` (labelled names without a file), ``"tiling"``
+        (per image, :meth:`TilingPlan.summary`) and ``"warnings"`` (the distinct mis-scaled
+        tiling warnings).
 
     Raises
     ------
@@ -146,16 +154,26 @@ def evaluate_folder(
     images = Path(images)
     truth_sets = read_labels(labels, fmt, images)
     files = {p.name: p for p in find_images(images)}
-    truths, preds, missing = {}, {}, []
+    truths, preds, missing, tilings = {}, {}, [], {}
     for name, lab in sorted(truth_sets.items()):
         path = files.get(name) or files.get(Path(name).name)
         if path is None:
             missing.append(name)
             continue
         truths[name] = lab.boxes
-        preds[name] = detect_ears(read_rgb(path), detector, params).boxes
+        det = detect_ears(read_rgb(path), detector, params)
+        preds[name] = det.boxes
+        tilings[name] = det.plan.summary()
     res = evaluate_predictions(preds, truths, iou_threshold, max_det=params.max_det * 64)
+    warnings = list(dict.fromkeys(t["warning"] for t in tilings.values() if t["warning"]))
     res.update(
-        {"labels": str(labels), "format": fmt, "images_dir": str(images), "missing_images": missing}
+        {
+            "labels": str(labels),
+            "format": fmt,
+            "images_dir": str(images),
+            "missing_images": missing,
+            "tiling": tilings,
+            "warnings": warnings,
+        }
     )
     return res

@@ -25,10 +25,25 @@ from phenofuse.ears.detector import (
 from phenofuse.ears.masks import AssembledMask, assemble_masks
 from phenofuse.ears.merge import merge_boxes, nms
 from phenofuse.ears.segment import BoxMask, segment_boxes
-from phenofuse.ears.tiling import Tile, drop_edge_boxes, make_tiles, tile_image, tile_to_image
+from phenofuse.ears.tiling import (
+    Tile,
+    TilingPlan,
+    drop_edge_boxes,
+    ear_layer_gsd_mm,
+    plan_tiling,
+    tile_image,
+    tile_to_image,
+)
 from phenofuse.params.ears import EarParams
 
-__all__ = ["Detections", "EarResult", "detect_ears", "ears_capture", "to_uint8"]
+__all__ = [
+    "Detections",
+    "EarResult",
+    "detect_ears",
+    "detector_input_size",
+    "ears_capture",
+    "to_uint8",
+]
 
 
 def to_uint8(rgb: np.ndarray, bit_depth: int | None = None) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -91,6 +106,8 @@ class Detections:
     prob : numpy.ndarray or None
         float32 H x W ear probability from the detector's mask output (tiles mapped back;
         the larger value where tiles overlap); None when not asked for or not available.
+    plan : TilingPlan or None
+        The tiling used (:func:`phenofuse.ears.tiling.plan_tiling`): mode, scale, warning.
     """
 
     boxes: np.ndarray
@@ -98,18 +115,33 @@ class Detections:
     tiles: tuple[Tile, ...]
     tile_counts: tuple[int, ...]
     prob: np.ndarray | None = None
+    plan: TilingPlan | None = None
 
 
 def _paste_prob(full: np.ndarray, tile_prob: np.ndarray, t: Tile) -> None:
     """Put a tile's ear probability (detector pixels) back into the image's (max where set)."""
+    if t.canvas is not None:  # drop the padding
+        tile_prob = tile_prob[: t.out_height, : t.out_width]
     if tile_prob.shape != (t.height, t.width):
         tile_prob = cv2.resize(tile_prob, (t.width, t.height), interpolation=cv2.INTER_LINEAR)
     region = full[t.y0 : t.y1, t.x0 : t.x1]
     np.maximum(region, tile_prob, out=region)
 
 
+def detector_input_size(detector: EarDetector, params: EarParams) -> tuple[int, int]:
+    """The detector's input ``(width, height)`` in pixels: its own, else ``[ears]
+    input_size``, else 1024 x 1024."""
+    size = getattr(detector, "input_size", None) or params.input_size or (1024, 1024)
+    return int(size[0]), int(size[1])
+
+
 def detect_ears(
-    rgb: np.ndarray, detector: EarDetector, params: EarParams, with_mask: bool = False
+    rgb: np.ndarray,
+    detector: EarDetector,
+    params: EarParams,
+    with_mask: bool = False,
+    gsd_mm: float | None = None,
+    gsd_basis: str = "stereo",
 ) -> Detections:
     """Ear boxes of a full image: tiles, detection, mapping back, merging.
 
@@ -120,11 +152,18 @@ def detect_ears(
     detector : EarDetector
         The detector (its own thresholds apply to each tile).
     params : EarParams
-        Tiling (``tiling``, ``tile_grid``, ``tile_resize``, ``tile_size``, ``tile_overlap``,
-        ``edge_margin_px``) and merging (``merge_method``, ``merge_iou_threshold``,
+        Tiling (``tiling``, ``tiling_ground_sampling_mm``, ``tile_grid``, ``tile_resize``,
+        ``tile_size``, ``tile_overlap``, ``edge_margin_px``, ``letterbox_value`` for the
+        padding) and merging (``merge_method``, ``merge_iou_threshold``,
         ``merge_raw_proposals``, ``max_det`` per tile).
     with_mask : bool
         Also assemble the detector's ear probability (when it has a mask output).
+    gsd_mm : float, optional
+        Ground sampling at the ear layer (mm per image pixel) for ``tiling = "auto"``
+        (:func:`phenofuse.ears.tiling.plan_tiling`); None = ``tiling_ground_sampling_mm``,
+        else the image size alone.
+    gsd_basis : str
+        Where ``gsd_mm`` came from (``stereo``, ``configured``), for the record.
 
     Returns
     -------
@@ -132,13 +171,14 @@ def detect_ears(
     """
     rgb = check_image(rgb)
     h, w = rgb.shape[:2]
-    tiles = tuple(make_tiles(rgb.shape, params))
-    grid = params.tiling == "grid"
+    plan = plan_tiling(rgb.shape, params, detector_input_size(detector, params), gsd_mm, gsd_basis)
+    tiles = plan.tiles
+    grid = plan.mode == "grid"
     with_mask = with_mask and detector.has_mask
     prob = np.zeros((h, w), np.float32) if with_mask else None
     per_tile = []
     for t in tiles:
-        img = tile_image(rgb, t)
+        img = tile_image(rgb, t, params.letterbox_value)
         if with_mask:
             if params.merge_raw_proposals:
                 raw, tile_prob = detector.propose_with_mask(img)
@@ -149,7 +189,7 @@ def detect_ears(
         else:
             raw = detector.propose(img) if params.merge_raw_proposals else detector.predict(img)
         b = tile_to_image(raw, t)
-        if params.tiling == "overlap":
+        if plan.mode == "overlap":
             b = drop_edge_boxes(b, t, params.edge_margin_px)
         per_tile.append(b)
     if grid or len(tiles) == 1:
@@ -168,7 +208,7 @@ def detect_ears(
             boxes = nms(boxes, params.merge_iou_threshold)
         tile_index = np.zeros(len(boxes), np.int64)
         counts = (len(boxes),)
-    return Detections(boxes, tile_index, tiles, counts, prob)
+    return Detections(boxes, tile_index, tiles, counts, prob, plan)
 
 
 @dataclass(frozen=True)
@@ -203,6 +243,8 @@ class EarResult:
     mask_method : str
         How the box masks were made: ``model`` (the detector's ear probability), ``otsu``
         or ``grabcut`` (``segment_method`` ``auto`` resolved).
+    tiling : TilingPlan or None
+        The tiling used (mode, scale relative to the training scale, warning).
     """
 
     boxes: np.ndarray
@@ -218,6 +260,7 @@ class EarResult:
     tiles: tuple[Tile, ...] = field(default=())
     qc: tuple[str, ...] = ()
     mask_method: str = "otsu"
+    tiling: TilingPlan | None = None
 
     @property
     def accepted(self) -> np.ndarray:
@@ -250,6 +293,7 @@ class EarResult:
             "ear_top_depth_m": num(d.ear_top_depth_m),
             "distance_source": d.source,
             "mask_method": self.mask_method,
+            "tiling": None if self.tiling is None else self.tiling.summary(),
             "qc": list(self.qc),
         }
 
@@ -277,7 +321,9 @@ def ears_capture(
         Stage parameters.
     depth : numpy.ndarray, optional
         float depth map (m, NaN = no value) in the RGB image's frame, any resolution; None
-        when there is no stereo (the configured distance is used and flagged).
+        when there is no stereo (the configured distance is used and flagged). With
+        ``tiling = "auto"`` it also gives the ground sampling at the ear layer
+        (:func:`phenofuse.ears.tiling.ear_layer_gsd_mm`) the tiles are chosen from.
     hfov_deg, vfov_deg : float
         Fields of view of the RGB camera (degrees; thesis 44.3 x 33.6).
     bit_depth : int, optional
@@ -294,9 +340,11 @@ def ears_capture(
             "bundled one has it); set segment_method = 'auto' or 'otsu'",
             getattr(detector, "path", None),
         )
-    det = detect_ears(img, detector, params, with_mask=params.segment_method in ("auto", "model"))
     h, w = img.shape[:2]
-    grid = params.tiling == "grid" and len(det.tiles) > 1
+    gsd = ear_layer_gsd_mm(depth, w, hfov_deg, params)
+    with_mask = params.segment_method in ("auto", "model")
+    det = detect_ears(img, detector, params, with_mask=with_mask, gsd_mm=gsd)
+    grid = det.plan is not None and det.plan.mode == "grid" and len(det.tiles) > 1
     if grid:
         regions = [
             (det.tiles[i].x0, det.tiles[i].y0, det.tiles[i].x1, det.tiles[i].y1)
@@ -322,6 +370,9 @@ def ears_capture(
     mask_method = "otsu" if mask_method == "auto" else mask_method
     n_rej = sum(1 for r in reasons if r)
     flags = qc + dens.qc + ((f"ear_masks_rejected:{n_rej}",) if n_rej else ())
+    if det.plan is not None and det.plan.warning:
+        plan = det.plan
+        flags += (f"ear_tiling_misscaled:{plan.requested}:{plan.relative_scale:.2f}:{plan.basis}",)
     return EarResult(
         boxes=det.boxes,
         tile_index=det.tile_index,
@@ -336,4 +387,5 @@ def ears_capture(
         tiles=det.tiles,
         qc=flags,
         mask_method=mask_method,
+        tiling=det.plan,
     )

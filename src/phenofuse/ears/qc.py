@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from phenofuse.ears.tiling import MISSCALE_FIX, misscale_message
 from phenofuse.qc import Qc
 
 
@@ -33,4 +34,12 @@ def qc_record(flag: str, default_distance_m: float) -> Qc:
             "image's maximum for the 8-bit conversion",
             fix="set bit_depth of the RGB camera in rig.toml",
         )
+    if code == "ear_tiling_misscaled":
+        requested, _, rest = value.partition(":")
+        scale, _, basis = rest.partition(":")
+        try:
+            message = misscale_message(requested, float(scale), basis)
+        except ValueError:
+            message = f"[ears] tiling = '{requested}' rescales ears far from the training scale"
+        return Qc(code, message, fix=MISSCALE_FIX)
     return Qc(code, flag)

@@ -215,9 +215,10 @@ def write_yolo_dataset(
     tile's ear mask (every visible ear pixel, awns not included) as the ear share of each
     resized-tile pixel, 0-255: the target of the model's mask output.
 
-    Returns the number of tiles written.
+    Returns the number of tiles written. The default cuts the thesis grid (2 x 2 quarters
+    resized to the detector input): the tiling rule's training scale is measured on it.
     """
-    params = params or EarParams()
+    params = params or EarParams(tiling="grid")
     out = Path(out)
     for sub in ("images", "labels", "masks"):
         (out / sub).mkdir(parents=True, exist_ok=True)

@@ -1,11 +1,12 @@
 """Parameters of the ear stage (``[ears]`` table, docs/methods/ears.md, thesis Ch. V).
 
-Defaults follow the thesis: a YOLO-family detector fed with the four 1280 x 1024 quarters of a
-2560 x 2048 RGB image, each resized to 1024 x 1024 (GWHD scale); box proposals merged across
-tiles; a class-agnostic mask inside each box with a rejection rule for masks that are not an
-ear (thesis Fig. 20); tile masks joined across a junction when two ear pixels on either side
-lie within 10 px; the count corrected for ears cut by a junction; ears per m² from the image
-footprint at the median ear depth + 0.05 m (Eq. 9).
+Defaults follow the thesis except for the tiling: a YOLO-family detector fed with tiles
+chosen so that ears reach it at the scale it was trained at (``tiling = "auto"``; the thesis'
+four 1280 x 1024 quarters of a 2560 x 2048 image resized to 1024 x 1024 are ``"grid"``); box
+proposals merged across tiles; a class-agnostic mask inside each box with a rejection rule for
+masks that are not an ear (thesis Fig. 20); tile masks joined across a junction when two ear
+pixels on either side lie within 10 px; the count corrected for ears cut by a junction; ears
+per m² from the image footprint at the median ear depth + 0.05 m (Eq. 9).
 """
 
 from __future__ import annotations
@@ -101,11 +102,24 @@ class EarParams(Section):
     )
 
     # Tiling -----------------------------------------------------------------------------
-    tiling: Literal["grid", "overlap", "none"] = field(
-        "grid",
-        description="grid = the thesis' non-overlapping tiles (2 x 2 quarters of 2560 x 2048), "
-        "each resized to tile_resize; overlap = tiles of tile_size with overlap, for other "
-        "image sizes; none = the whole image at once",
+    tiling: Literal["auto", "grid", "overlap", "none"] = field(
+        "auto",
+        description="auto = tiles chosen from the image size and, when known, the ground "
+        "sampling (stereo depth or tiling_ground_sampling_mm) so that ears reach the detector "
+        "at the scale it was trained at (docs/methods/ears.md#tiling); grid = the thesis' "
+        "non-overlapping tiles (2 x 2 quarters of 2560 x 2048), each resized to tile_resize; "
+        "overlap = tiles of tile_size with overlap; none = the whole image at once. A forced "
+        "mode that rescales ears far from the training scale is flagged "
+        "(qc ear_tiling_misscaled)",
+    )
+    tiling_ground_sampling_mm: float | None = field(
+        None,
+        description="tiling = 'auto': the RGB image's ground sampling at the ear layer (mm "
+        "per image pixel) when there is no stereo depth, e.g. the rig's nominal value; None "
+        "= from the stereo depth, else the image size alone (its pixels taken to be at the "
+        "training scale, as GWHD's are)",
+        unit="mm",
+        gt=0,
     )
     tile_grid: list[int] = field(
         default_factory=lambda: [2, 2],
@@ -131,8 +145,8 @@ class EarParams(Section):
     )
     tile_overlap: float = field(
         0.2,
-        description="Overlap mode: share of the tile size shared with the neighbour tile "
-        "(should exceed the largest ear)",
+        description="Overlap mode: share of the tile size shared with the neighbour tile; "
+        "auto mode: the least share (should exceed the largest ear)",
         ge=0,
         lt=1,
     )

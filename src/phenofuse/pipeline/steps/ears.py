@@ -36,7 +36,13 @@ def _detector(p: EarParams, model_digest: str):
 def ears_step(ctx: StepContext) -> StepOutput:
     """Wheat ears on the RGB camera (docs/methods/ears.md): detection by tiles, masks,
     corrected count, ears per m² at the stereo ear depth, ear-top height from the stereo
-    height map."""
+    height map.
+
+    The tiles follow ``[ears] tiling`` (default ``auto``: chosen from the image size and the
+    ground sampling at the ear layer, from the stereo depth when there is one, else
+    ``tiling_ground_sampling_mm``, else the image size alone; docs/methods/ears.md#tiling).
+    The tiling used is in the ``ear_count`` method string and ``ears.json``; a forced tiling
+    far from the detector's training scale gets the qc warning ``ear_tiling_misscaled``."""
     p: EarParams = ctx.params  # type: ignore[assignment]
     model = resolve_model_path(p.model_path)
     if model is None:
@@ -65,8 +71,9 @@ def ears_step(ctx: StepContext) -> StepOutput:
     out.qc.extend(qc_record(q, p.default_ear_distance_m) for q in res.qc)
     out.rasters[f"{name}/ears"] = res.mask.astype(np.uint8)
     out.files["ears"] = {"frame": name, **res.summary()}
+    tiling = res.tiling.describe() if res.tiling is not None else p.tiling
     method = (
-        f"{p.adapter}(model={model.name},tiling={p.tiling},"
+        f"{p.adapter}(model={model.name},tiling={tiling},"
         f"merge={p.merge_method},masks={res.mask_method})"
     )
     out.traits.append(TraitValue("ears", "ear_count", float(res.corrected_count), "ears", method))
@@ -95,7 +102,7 @@ STEP = Step(
     uses=("stereo",),
     section="ears",
     outputs=("<rgb>/ears", "ears.json"),
-    version="5",
+    version="6",
     traits=("ear_count", "ear_density", "ear_top_height"),
     description="ear detection (ONNX), masks, ear_count, ear_density, ear_top_height",
 )
