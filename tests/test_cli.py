@@ -66,9 +66,9 @@ def test_stage_commands_are_mounted():
     runner = CliRunner()
     res = runner.invoke(app, ["calibrate", "--help"])
     assert res.exit_code == 0
-    for command in ("intrinsics", "stereo", "ddtm", "response"):
+    for command in ("intrinsics", "stereo", "ddtm", "response", "poses", "white-balance"):
         assert command in res.output
-    for group, command in (("ears", "detect"), ("ears", "evaluate")):
+    for group, command in (("ears", "detect"), ("ears", "evaluate"), ("import", "micasense")):
         assert command in runner.invoke(app, [group, "--help"]).output
     for command in ("simulate", "report", "run", "validate", "steps"):
         assert command in runner.invoke(app, ["--help"]).output
