@@ -93,6 +93,10 @@ class Problem:
         What is wrong and what was expected.
     fix : str
         What to do about it, or ``""``.
+    from_data : bool
+        Found in the images (bit depth against their values, thermal units...), not in the
+        configuration itself: ``phenofuse run`` flags the captures and goes on instead of
+        stopping.
     """
 
     severity: str
@@ -100,6 +104,7 @@ class Problem:
     where: str
     message: str
     fix: str = ""
+    from_data: bool = False
 
     def __str__(self) -> str:
         loc = f" [{self.where}]" if self.where else ""
@@ -949,7 +954,14 @@ class _Sample:
         if len(hits) == n:
             line, img, m = hits[0]
             self.problems.append(
-                Problem(severity, self.rig_file, key, camera_msg(line, img, m), camera_fix)
+                Problem(
+                    severity,
+                    self.rig_file,
+                    key,
+                    camera_msg(line, img, m),
+                    camera_fix,
+                    from_data=True,
+                )
             )
             return
         for line, img, m in hits:

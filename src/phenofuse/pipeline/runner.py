@@ -497,6 +497,6 @@ def _report(out: Path, config_path: Path, run_id: str, console: Console) -> None
 
 
 def _is_row_level(problem: Problem) -> bool:
-    """Row- and image-level problems (``line N, ...``) become qc flags; the others are the
-    campaign's and stop the run."""
-    return problem.where.startswith("line ")
+    """Row- and image-level problems (``line N, ...``) and those found in the images' data
+    become qc flags; the others are the campaign's configuration and stop the run."""
+    return problem.where.startswith("line ") or problem.from_data
