@@ -202,3 +202,17 @@ def test_brf_equals_micasense_reflectance_per_band(ran, source):
         )
         e_band = meta["e_band_w_m2"][name] / rig.cameras[name].bandwidth_nm
         assert e_band == pytest.approx(e, rel=0.01), name
+
+
+def test_indices_use_the_rededge_bands(ran):
+    """ndvi, ndre and cirededge on the RedEdge: NIR 840, red 668, red edge 717 nm."""
+    import pandas as pd
+
+    traits = pd.read_parquet(ran / "results" / "traits.parquet")
+    flight = traits[(traits.capture_id == "IMG_0001") & (traits.organ == "image")]
+    methods = dict(zip(flight.trait, flight.method, strict=False))
+    assert methods["ndvi"].startswith("ndvi(R840,R668)")
+    assert methods["ndre"].startswith("ndre(R840,R717)")
+    assert methods["cirededge"].startswith("cirededge(R840,R717)")
+    values = flight.set_index("trait")["value"]
+    assert -1 < values["ndvi"] < 1 and values["ndvi"] > values["ndre"]  # vegetation in view
