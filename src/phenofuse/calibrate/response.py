@@ -447,11 +447,28 @@ def sample_targets(
         Target name -> :class:`TargetSample`; targets outside the image are left out.
     """
     p = params or ResponseFitParams()
+    return sample_polygons(image, target_polygons(location, panel, p.sample_fraction), max_dn, p)
+
+
+def sample_polygons(
+    image: np.ndarray,
+    polygons: Mapping[str, np.ndarray],
+    max_dn: float,
+    params: ResponseFitParams | None = None,
+) -> dict[str, TargetSample]:
+    """Statistics of the digital numbers inside each polygon (px, image frame), however the
+    polygons were found (ArUco panel, QR panel, fixed region).
+
+    Returns
+    -------
+    dict
+        Polygon name -> :class:`TargetSample`; polygons with no finite pixel are left out.
+    """
+    p = params or ResponseFitParams()
     img = np.asarray(image)
     out: dict[str, TargetSample] = {}
-    for name, poly in target_polygons(location, panel, p.sample_fraction).items():
-        mask = polygon_mask(img.shape, poly)
-        values = img[mask].astype(np.float64)
+    for name, poly in polygons.items():
+        values = img[polygon_mask(img.shape, poly)].astype(np.float64)
         values = values[np.isfinite(values)]
         if values.size == 0:
             continue

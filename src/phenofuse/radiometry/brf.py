@@ -42,15 +42,13 @@ from zoneinfo import ZoneInfo
 
 import cv2
 import numpy as np
-from scipy.stats import trim_mean
 
 from phenofuse.calibrate.response import (
     PanelLocation,
     ResponseCurve,
     ResponseFitParams,
-    TargetSample,
     locate_panel,
-    polygon_mask,
+    sample_polygons,
     target_polygons,
     targets_in_order,
 )
@@ -615,28 +613,6 @@ def locate_panel_targets(
     return target_polygons(location, panel, sample_fraction)
 
 
-def _sample_polygons(
-    image: np.ndarray, polygons: Mapping[str, np.ndarray], max_dn: float, p: ResponseFitParams
-) -> dict[str, TargetSample]:
-    """Statistics of every target polygon (as :func:`~phenofuse.calibrate.response.
-    sample_targets`, for polygons found any way)."""
-    img = np.asarray(image)
-    out: dict[str, TargetSample] = {}
-    for name, poly in polygons.items():
-        values = img[polygon_mask(img.shape, poly)].astype(np.float64)
-        values = values[np.isfinite(values)]
-        if values.size == 0:
-            continue
-        out[name] = TargetSample(
-            median_dn=float(np.median(values)),
-            mean_dn=float(values.mean()),
-            n_pixels=int(values.size),
-            saturated_share=float(np.mean(values >= p.saturation_fraction * max_dn)),
-            trimmed_mean_dn=float(trim_mean(values, p.trim_fraction)),
-        )
-    return out
-
-
 def observe_panel(
     images: Mapping[str, np.ndarray],
     exposure_s: Mapping[str, float],
@@ -689,11 +665,11 @@ def observe_panel(
         if polygons is None:
             continue
         full = b.max_dn if b.max_dn is not None else float("inf")
-        samples = _sample_polygons(images[b.name], polygons, full, p)
+        samples = sample_polygons(images[b.name], polygons, full, p)
         corr = (corrections or {}).get(b.name)
         if corr is not None and not corr.is_identity:
             dn_c = corr.apply(images[b.name], float(exposure_s[b.name]))
-            corrected = _sample_polygons(dn_c, polygons, float("inf"), p)
+            corrected = sample_polygons(dn_c, polygons, float("inf"), p)
             samples = {
                 name: replace(c, saturated_share=samples[name].saturated_share)
                 for name, c in corrected.items()
