@@ -109,8 +109,9 @@ def test_qc_table_lists_the_broken_capture(page):
     rows = _cells(page, "qc-reasons")
     assert rows, "the qc table is empty"
     severities = [r[0] for r in rows]
-    # errors come first, then warnings
-    assert severities == sorted(severities, key=lambda s: {"error": 0, "warning": 1}[s])
+    # errors come first, then warnings, then the info records (why a trait is absent)
+    order = {"error": 0, "warning": 1, "info": 2}
+    assert severities == sorted(severities, key=lambda s: order[s])
     broken = {r[2]: r for r in rows if r[1] == "unreadable:ms800" and r[0] == "error"}
     assert "brf" in broken  # (other master-frame steps may report it too)
     for _sev, _reason, _step, n, example, message in broken.values():

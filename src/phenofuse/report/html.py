@@ -13,6 +13,7 @@ from html import escape
 import pandas as pd
 
 from phenofuse.report.figures import format_value, unit_label
+from phenofuse.report.tables import SEVERITY_ORDER
 
 CSS = """
 :root { --fg:#1d232a; --muted:#5a6470; --line:#d8dde3; --bg:#ffffff; --alt:#f5f7f9;
@@ -50,6 +51,7 @@ code, td.code { font-family:ui-monospace, "DejaVu Sans Mono", monospace; font-si
 .sev { display:inline-block; padding:1px 8px; border-radius:10px; font-size:12px; font-weight:600; }
 .sev.error { color:var(--err); background:var(--errbg); }
 .sev.warning { color:var(--warn); background:var(--warnbg); }
+.sev.info { color:#44546a; background:#eef1f5; }
 .sev.ok { color:var(--ok); background:#e3f4e8; }
 .note { color:var(--muted); font-size:13px; }
 td.method { color:var(--muted); min-width:260px; font-size:12px; overflow-wrap:anywhere; }
@@ -218,11 +220,13 @@ def render_qc(summary: pd.DataFrame, problems: pd.DataFrame) -> str:
         parts.append(
             f'<p class="lead">{len(summary)} distinct reasons ({errors}). An error means a '
             "step produced nothing for that capture; a warning means the value was computed but "
-            "deserves a look (its traits carry the reason in their <code>qc</code> column).</p>"
+            "deserves a look (its traits carry the reason in their <code>qc</code> column); "
+            "an info record says why a trait is absent (a sensor the rig or the capture lacks)."
+            "</p>"
         )
         rows = "".join(
             "<tr>"
-            f'<td data-sort="{0 if r.severity == "error" else 1}">{_sev(r.severity)}</td>'
+            f'<td data-sort="{SEVERITY_ORDER.get(r.severity, 3)}">{_sev(r.severity)}</td>'
             f'<td class="code">{_e(r.reason)}</td><td>{_e(r.step)}</td>'
             f'<td class="num" data-sort="{int(r.n_captures)}">{int(r.n_captures)}</td>'
             f'<td>{_e(r.example_capture)}</td><td class="msg">{_e(r.example_message)}</td>'

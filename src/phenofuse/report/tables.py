@@ -38,7 +38,7 @@ CONDITION_TRAITS = frozenset(
     {"sun_zenith", "cloudiness_index", "canopy_distance", "plausible_height_pct"}
 )
 
-SEVERITY_ORDER = {"error": 0, "warning": 1}
+SEVERITY_ORDER = {"error": 0, "warning": 1, "info": 2}
 
 #: Label of captures whose plot has no treatment in plots.csv.
 NO_TREATMENT = "(no treatment)"
@@ -150,7 +150,10 @@ def problem_captures(captures: pd.DataFrame, qc: pd.DataFrame) -> pd.DataFrame:
         )
     known = set(captures["capture_id"]) if not captures.empty else set()
     if not q.empty:
-        for cid in dict.fromkeys(q.loc[~q["capture_id"].isin(known), "capture_id"]):
+        # rows of the manifest that never became a capture (the campaign's validation
+        # problems have no capture and are not such a row)
+        rejected = q.loc[~q["capture_id"].isin(known) & (q.get("step", "") != "validate")]
+        for cid in dict.fromkeys(rejected["capture_id"]):
             rows.append(
                 {
                     "capture_id": cid,
