@@ -90,9 +90,12 @@ def test_rule_brings_ears_to_the_training_scale(size, distance_m):
     BEST_SCALE] on each axis, and one tile fewer on an axis would fall below MIN_SCALE."""
     w, h = size
     gsd = ground_sampling_mm(w, 44.3, distance_m)
-    s_ref = gsd / TRAINING_GSD_MM
     p = EarParams()
+    # the training scale, but never more than tiling_max_enlargement (leaf texture)
+    s_ref = min(gsd / TRAINING_GSD_MM, p.tiling_max_enlargement)
     plan = plan_tiling((h, w), p, INPUT, gsd)
+    capped = gsd / TRAINING_GSD_MM > p.tiling_max_enlargement
+    assert plan.basis == ("stereo,capped" if capped else "stereo")
     for s, n, length in zip(plan.scale, plan.grid, size, strict=True):
         rel = s / s_ref
         assert MIN_SCALE - 0.005 <= rel <= BEST_SCALE + 0.005, (plan.describe(), rel)

@@ -121,6 +121,14 @@ class EarParams(Section):
         unit="mm",
         gt=0,
     )
+    tiling_max_enlargement: float = field(
+        2.0,
+        description="tiling = 'auto': the most the training scale may ask an image to be "
+        "enlarged (detector px per image px). Past about 2x, leaf texture turns into ear-like "
+        "blobs: the half-size demo's ear-free BBCH 32 captures, whose canopy top lies far "
+        "from the camera, got 71-101 false ears at 2.7x against 2-8 at the grid's 1.6-2.0x",
+        gt=0,
+    )
     tile_grid: list[int] = field(
         default_factory=lambda: [2, 2],
         description="Grid mode: tiles across [columns, rows]",
