@@ -404,7 +404,8 @@ def plan_tiling(
         gsd_mm, gsd_basis = float(params.tiling_ground_sampling_mm), "configured"
     basis = gsd_basis if gsd_mm is not None else "image_size"
     s_ref = 1.0 if gsd_mm is None else float(gsd_mm) / TRAINING_GSD_MM
-    if s_ref > params.tiling_max_enlargement:  # ears this far away: enlarge no further
+    if params.tiling == "auto" and s_ref > params.tiling_max_enlargement:
+        # ears this far away: auto enlarges no further (a forced mode is judged uncapped)
         s_ref, basis = float(params.tiling_max_enlargement), f"{basis},capped"
     if params.tiling == "auto":
         tiles, grid = _auto_tiles(w, h, size, s_ref, params.tile_overlap)
