@@ -35,7 +35,15 @@ from typing import Annotated, Literal
 import numpy as np
 import typer
 
-from phenofuse.calibrate.cli_stereo import make_target, resolve_images, view_key
+from phenofuse.calibrate.cli_stereo import (
+    ColsOpt,
+    RowsOpt,
+    SquareOpt,
+    TargetOpt,
+    make_target,
+    resolve_images,
+    view_key,
+)
 from phenofuse.calibrate.intrinsics import CalibrationError, refine_corners
 from phenofuse.calibrate.poses import (
     MatchSet,
@@ -221,6 +229,20 @@ def _finish(
     return run
 
 
+def _rig_and_cameras(
+    rig_path: Path, master: str | None, cameras: list[str] | None
+) -> tuple[dict, str, dict, list[str]]:
+    """rig.toml, the master's name and table, and the slaves to calibrate (each named camera
+    checked to exist in rig.toml)."""
+    rig = load_rig_toml(rig_path)
+    mname = master or rig.get("master", "ms800")
+    mtable = camera_table(rig, mname, rig_path)
+    for c in cameras or []:
+        camera_table(rig, c, rig_path)
+    wanted = [c for c in (cameras or list(rig.get("cameras", {}))) if c != mname]
+    return rig, mname, mtable, wanted
+
+
 def poses_files(
     images: Sequence[str | Path],
     rig_path: str | Path,
@@ -263,13 +285,7 @@ def poses_files(
         ``size_mismatch``, ``no_master_images``, ``unreadable``, ``blank_image``.
     """
     rig_path = Path(rig_path)
-    rig = load_rig_toml(rig_path)
-    mname = master or rig.get("master", "ms800")
-    mtable = camera_table(rig, mname, rig_path)
-    names = list(rig.get("cameras", {}))
-    for c in cameras or []:
-        camera_table(rig, c, rig_path)
-    wanted = [c for c in (cameras or names) if c != mname]
+    rig, mname, mtable, wanted = _rig_and_cameras(rig_path, master, cameras)
     views = collect_views(images, [mname, *wanted])
     if mname not in views:
         raise CalibrationError(
@@ -430,13 +446,7 @@ def poses_from_captures(
     import pandas as pd
 
     rig_path = Path(rig_path)
-    rig = load_rig_toml(rig_path)
-    mname = master or rig.get("master", "ms800")
-    mtable = camera_table(rig, mname, rig_path)
-    names = list(rig.get("cameras", {}))
-    for c in cameras or []:
-        camera_table(rig, c, rig_path)
-    wanted = [c for c in (cameras or names) if c != mname]
+    rig, mname, mtable, wanted = _rig_and_cameras(rig_path, master, cameras)
     distances = dict(distances or {})
     rows = []
     for mf in manifests:
@@ -572,16 +582,10 @@ def poses(
     from_captures: Annotated[
         bool, typer.Option("--from-captures", help="Inputs are canopy captures, not target images")
     ] = False,
-    target: Annotated[str, typer.Option(help="chessboard or disks")] = "chessboard",
-    rows: Annotated[
-        int | None, typer.Option(help="Squares per column (chessboard, 7) / disk rows (3)")
-    ] = None,
-    cols: Annotated[
-        int | None, typer.Option(help="Squares per row (chessboard, 10) / disk columns (4)")
-    ] = None,
-    square_mm: Annotated[
-        float | None, typer.Option(help="Square side (26) / disk diameter and gap (40), mm")
-    ] = None,
+    target: TargetOpt = "chessboard",
+    rows: RowsOpt = None,
+    cols: ColsOpt = None,
+    square_mm: SquareOpt = None,
     master: Annotated[
         str | None, typer.Option(help="Reference camera [default: the rig's master]")
     ] = None,

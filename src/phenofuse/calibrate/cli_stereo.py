@@ -378,22 +378,29 @@ def _fail(exc: CalibrationError) -> None:
     raise typer.Exit(2)
 
 
+#: Target options shared by the calibrate commands that read chessboards or disk plates.
+TargetOpt = Annotated[str, typer.Option(help="chessboard or disks")]
+RowsOpt = Annotated[
+    int | None, typer.Option(help="Squares per column (chessboard, 7) / disk rows (3)")
+]
+ColsOpt = Annotated[
+    int | None, typer.Option(help="Squares per row (chessboard, 10) / disk columns (4)")
+]
+SquareOpt = Annotated[
+    float | None, typer.Option(help="Square side (26) / disk diameter and gap (40), mm")
+]
+
+
 def intrinsics(
     images: Annotated[
         list[Path], typer.Argument(help="Image files, folders or glob patterns", show_default=False)
     ],
     camera: Annotated[str, typer.Option("--camera", help="Sensor name in rig.toml")],
     rig: Annotated[Path, typer.Option("--rig", help="rig.toml to update")],
-    target: Annotated[str, typer.Option(help="chessboard or disks")] = "chessboard",
-    rows: Annotated[
-        int | None, typer.Option(help="Squares per column (chessboard, 7) / disk rows (3)")
-    ] = None,
-    cols: Annotated[
-        int | None, typer.Option(help="Squares per row (chessboard, 10) / disk columns (4)")
-    ] = None,
-    square_mm: Annotated[
-        float | None, typer.Option(help="Square side (26) / disk diameter and gap (40), mm")
-    ] = None,
+    target: TargetOpt = "chessboard",
+    rows: RowsOpt = None,
+    cols: ColsOpt = None,
+    square_mm: SquareOpt = None,
     polarity: Annotated[
         str, typer.Option(help="Disks: dark, bright or auto (bright for thermal)")
     ] = "auto",
