@@ -31,15 +31,32 @@ class SceneParams(Section):
         "along the image y axis",
         unit="deg",
     )
+    tiller_lean_deg: list[float] = Field(
+        default_factory=lambda: [3.0, 8.0],
+        description="Range (uniform draw) of the lean of a tiller from the vertical (the main "
+        "stem leans 3 deg): the shoots of a dense stand stand nearly upright, so that a "
+        "plant's leaves stay together (clumping; the former 6-18 deg spread them into an "
+        "almost random canopy)",
+        json_schema_extra={"unit": "deg"},
+    )
     leaf_segments: int = field(8, description="Segments along a leaf ribbon", ge=2)
     leaf_inclination_mean_deg: float = field(
-        35.0, description="Mean insertion angle of leaves from the vertical", unit="deg"
+        10.0,
+        description="Mean insertion angle of leaves from the vertical once the stems have "
+        "elongated (BBCH >= 37; lower leaves 8 deg flatter per rank)",
+        unit="deg",
+    )
+    leaf_inclination_young_deg: float = field(
+        28.0,
+        description="Mean insertion angle of leaves from the vertical before stem elongation "
+        "(BBCH <= 30); it moves linearly to leaf_inclination_mean_deg by BBCH 37",
+        unit="deg",
     )
     leaf_inclination_sd_deg: float = field(
         12.0, description="Standard deviation of the insertion angle", unit="deg", ge=0
     )
     leaf_bend_deg: float = field(
-        55.0,
+        30.0,
         description="Extra inclination accumulated from base to tip (leaf curvature) for a "
         "full-length leaf",
         unit="deg",
@@ -47,7 +64,7 @@ class SceneParams(Section):
     leaf_twist_deg: float = field(
         60.0, description="Largest twist of a leaf about its midrib from base to tip", unit="deg"
     )
-    leaf_length_width_ratio: float = field(16.0, description="Leaf length / maximum width", gt=1)
+    leaf_length_width_ratio: float = field(13.0, description="Leaf length / maximum width", gt=1)
     leaf_texture_contrast: float = field(
         0.08,
         description="Standard deviation of the multiplicative leaf-tissue texture (mottling "

@@ -11,12 +11,19 @@ Organs
   field modulates its reflectance.
 * **Shoots** (main stem + tillers) per plant: an n-sided stem prism leaning from the vertical.
 * **Leaves**: curved, twisted ribbons (V-folded across the midrib) inserted along the stem,
-  alternating sides (distichous).  Insertion angle ~ N(mean, sd) from the vertical, the
+  alternating sides (distichous).  Insertion angle ~ N(mean, sd) from the vertical (semi-erect
+  before stem elongation, erect once the stems have elongated; lower ranks flatter), the
   inclination grows by ``bend * s^1.5`` along the leaf (s = 0 base .. 1 tip), twist grows
   linearly.  Leaf area per shoot is LAI / shoot density, split over the ranks; each leaf's
-  length and width follow from its area and the length / width ratio.  Senescence runs from
-  the tip of the lowest leaves; disease lesions are elliptical spots in leaf (s, w)
-  coordinates.
+  length and width follow from its area and the length / width ratio, and its width is
+  then scaled so that the triangles hold exactly that area (one-sided mesh area per ground
+  area = the crop state's LAI).  Senescence runs from the tip of the lowest leaves; disease
+  lesions are elliptical spots in leaf (s, w) coordinates.
+
+  The resulting nadir gap fraction follows Beer-Lambert (Monsi & Saeki 1953) with an
+  apparent G·Ω of 0.3-0.45 (G(0) ≈ 0.42-0.6, clumping index Ω ≈ 0.6-0.85 from the rows and
+  the shoots, Nilson 1971), as wheat in the field: :mod:`phenofuse.simulate.gap`,
+  ``benchmarks/gap_fraction.py``, docs/simulator.md.
 * **Ears** (from BBCH 51): a spike of spikelets (6-face bipyramids alternating along the rachis,
   optional awns) carried by the stem; the ear axis bends from upright towards 40-80°
   from the vertical as the crop ripens.
@@ -59,6 +66,8 @@ class Scene:
     vertex_sway : (V,) float32 wind displacement weight (0 at the soil)
     vertex_phase : (V,) float32 wind phase (rad)
     leaf_length, leaf_width : (NL,) m
+    leaf_area : (NL,) one-sided area of each leaf's triangles (m²); they sum to the crop
+        state's LAI times the ground area (up to the sampling of plants and shoots)
     leaf_senescent : (NL,) share of the leaf, from the tip, that is senescent
     leaf_spots : (NL, MAX_SPOTS, 4) spot centre s, w and radii along / across (m); NaN = none
     ear_base, ear_tip : (NE, 3) rig-frame points of each ear's rachis
@@ -94,6 +103,7 @@ class Scene:
     leaf_texture_cell_m: float = 0.0025  # finer octave's cell size across the leaf (m)
     texture: object | None = None  # targets.Texture of a flat target (organ 5), if any
     target_pose: tuple | None = None  # (R, centre) of that target in the rig frame
+    leaf_area: np.ndarray | None = None  # (NL,) one-sided leaf area (m²)
 
     @property
     def n_faces(self) -> int:
@@ -329,7 +339,10 @@ def build_scene(
 
     # ---- shoot axes ------------------------------------------------------------------
     ripe = crop.ear_ripeness
-    lean = np.radians(np.where(rank_in_plant == 0, 3.0, rng.uniform(6, 18, ns)) + 10 * ripe)
+    lean_lo, lean_hi = params.tiller_lean_deg
+    lean = np.radians(
+        np.where(rank_in_plant == 0, 3.0, rng.uniform(lean_lo, lean_hi, ns)) + 10 * ripe
+    )
     lean_az = rng.uniform(0, 2 * np.pi, ns)
     axis = np.stack(
         [np.sin(lean) * np.cos(lean_az), np.sin(lean) * np.sin(lean_az), -np.cos(lean)], 1
@@ -404,11 +417,11 @@ def build_scene(
     if crop.bbch < 30:
         frac = 0.3 + 0.7 * (li_rank + 1) / n_leaf
     node = base[li_shoot] + (top_node[li_shoot] * frac)[:, None] * axis[li_shoot]
-    theta0 = np.radians(
-        np.clip(
-            rng.normal(params.leaf_inclination_mean_deg, params.leaf_inclination_sd_deg, nl), 3, 85
-        )
+    erect = float(np.clip((crop.bbch - 30.0) / 7.0, 0.0, 1.0))
+    incl_mean = params.leaf_inclination_young_deg + erect * (
+        params.leaf_inclination_mean_deg - params.leaf_inclination_young_deg
     )
+    theta0 = np.radians(np.clip(rng.normal(incl_mean, params.leaf_inclination_sd_deg, nl), 3, 85))
     theta0 = theta0 + np.radians(8.0) * (n_leaf - 1 - li_rank)  # lower leaves flatter
     bend = np.radians(params.leaf_bend_deg) * np.clip(L / 0.25, 0.3, 1.6) * (1 + 0.4 * ripe)
     az = rng.uniform(0, 2 * np.pi, ns)[li_shoot] + np.pi * li_rank + rng.normal(0, 0.45, nl)
@@ -436,6 +449,17 @@ def build_scene(
             a = j * 3 + k
             lf += [(a, a + 3, a + 1), (a + 3, a + 4, a + 1)]
     lf = np.array(lf)
+    # leaf-area accounting: the ribbon's triangles (piecewise-linear width profile, curved
+    # and twisted midrib) hold ~1.5 % less area than L W <profile>; widen every leaf so that
+    # its one-sided mesh area is the drawn area and the mesh LAI is the crop state's LAI
+    # (the triangle areas are linear in the half-width up to the twist between rows: < 0.1 %)
+    tri = lv.reshape(nl, -1, 3)[:, lf]  # (nl, nseg*4, 3 vertices, 3)
+    mesh_area = 0.5 * np.linalg.norm(
+        np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]), axis=-1
+    ).sum(1)
+    widen = area / np.maximum(mesh_area, 1e-12)
+    lv = mid[:, :, None, :] + widen[:, None, None, None] * (lv - mid[:, :, None, :])
+    W = W * widen
     nvl = (nseg + 1) * 3
     leaf_faces = (lf[None] + (np.arange(nl) * nvl)[:, None, None]).reshape(-1, 3)
     uv = np.stack(np.broadcast_arrays(s[:, None], np.array([-1.0, 0.0, 1.0])[None, :]), -1)
@@ -618,6 +642,7 @@ def build_scene(
         wind_amplitude_m=params.wind_amplitude_m * wind_speed_m_s,
         wind_frequency_hz=params.wind_frequency_hz,
         crop=crop.as_dict(),
+        leaf_area=area.astype(np.float32),
         leaf_texture_contrast=params.leaf_texture_contrast,
         leaf_texture_cell_m=params.leaf_texture_cell_m,
     )
