@@ -48,8 +48,13 @@ def test_stereo_disparity_matches_depth(heading_capture):
     xi = np.round(xr[ok]).astype(int)
     yi = yy[ok]
     same_face = cap.renders["rgb_right"].face[yi, xi] == cap.renders["rgb_left"].face[ok]
-    # occlusions differ between the two views: most, not all, pixels are seen by both
-    assert same_face.mean() > 0.6
+    # occlusions differ between the two views: most, not all, plant pixels are seen by both
+    # (0.63 at this seed). Soil is left out: it is seen through gaps 0.8-1.6 m below the
+    # canopy top, which the 50 mm baseline shifts behind leaves, so that 70 % of the soil
+    # pixels are hidden from the other camera; with the field-like gap fraction (11 % soil
+    # in the image at BBCH 60 instead of 2 %) they brought the all-pixel share to 0.595
+    plant = cap.renders["rgb_left"].labels[ok] != sc.SOIL
+    assert same_face[plant].mean() > 0.6
     zr = cap.renders["rgb_right"].depth[yi, xi][same_face]
     # same triangle at a rounded pixel: depth within the triangle's extent (< 5 mm)
     assert np.median(np.abs(zr - zl[ok][same_face])) < 0.002

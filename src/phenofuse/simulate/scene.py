@@ -453,7 +453,7 @@ def build_scene(
     # and twisted midrib) hold ~1.5 % less area than L W <profile>; widen every leaf so that
     # its one-sided mesh area is the drawn area and the mesh LAI is the crop state's LAI
     # (the triangle areas are linear in the half-width up to the twist between rows: < 0.1 %)
-    tri = lv.reshape(nl, -1, 3)[:, lf]  # (nl, nseg*4, 3 vertices, 3)
+    tri = lv.reshape(nl, (nseg + 1) * 3, 3)[:, lf]  # (nl, nseg*4, 3 vertices, 3)
     mesh_area = 0.5 * np.linalg.norm(
         np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]), axis=-1
     ).sum(1)
