@@ -26,9 +26,10 @@ from phenofuse.simulate.crop import (
     reference_rows,
     thermal_time,
     tt_from_bbch,
+    yield_reference,
 )
 from phenofuse.simulate.light import light_at
-from phenofuse.simulate.params import SimulationParams
+from phenofuse.simulate.params import CampaignParams, SimulationParams, TrialParams
 from phenofuse.simulate.render import ThermalInputs
 from phenofuse.simulate.scene import build_scene
 from phenofuse.simulate.spectra import WAVELENGTHS
@@ -41,13 +42,40 @@ TABLE5 = [
     for n in ((40, 40, 40), (60, 60, 60), (80, 60, 60), (100, 80, 80))
 ]
 
+#: Fertilisation levels of trials 20-F and 21-F (thesis Table 3; N at tillering, stem
+#: elongation, flag leaf, kgN/ha).
+TABLE3 = [
+    (0, 0, 0),
+    (30, 30, 30),
+    (40, 40, 40),
+    (50, 40, 55),
+    (60, 60, 60),
+    (80, 40, 60),
+    (90, 30, 60),
+    (105, 105, 105),
+]
+
+#: The four N levels of Table 5 without fungicide and with the full protection (BBCH 32, 39
+#: and 65): the FP trials of the ``seasons`` preset (8 of the 16 scenarios).
+TABLE5_EXTREMES = [(n, f) for n, f in TABLE5 if f in ("", "32-39-65")]
+
+#: The ``seasons`` preset: (trial, variety, sowing date, sowing density grains/m², stages)
+#: of thesis Table 1. The F trials were kept under full fungicide protection; lodging in
+#: July 2021 prevented imaging of 21-F and 21-FP from BBCH 85 on (thesis Ch. III §3.2).
+SEASON_TRIALS = [
+    ("20-F", "Mentor", "2019-11-07", 250.0, [30.0, 39.0, 65.0, 75.0, 85.0]),
+    ("20-FP", "Vertikal", "2019-11-05", 250.0, [30.0, 39.0, 65.0, 75.0, 85.0]),
+    ("21-F", "Mentor", "2020-10-20", 275.0, [30.0, 39.0, 65.0, 75.0]),
+    ("21-FP", "Vertikal", "2020-10-27", 300.0, [30.0, 39.0, 65.0, 75.0]),
+]
+
 #: Columns of the simulated ``plots.csv``: the required ones, the simulated treatment factors
 #: (N doses at tillering, stem elongation, flag leaf; fungicide stages), the optional ones.
 SIM_PLOT_COLUMNS = (*PLOT_COLUMNS, "n_tillering", "n_stem", "n_flag", "fungicide", *PLOT_OPTIONAL)
 
 
 def preset_params(preset: str, seed: int = 0) -> SimulationParams:
-    """Parameters of a preset: ``small``, ``trial`` or ``calibration``."""
+    """Parameters of a preset: ``small``, ``trial``, ``seasons`` or ``calibration``."""
     p = SimulationParams(seed=seed)
     if preset == "small":
         p.sensor.resolution_scale = 0.25
@@ -63,11 +91,38 @@ def preset_params(preset: str, seed: int = 0) -> SimulationParams:
         p.campaign.stages_bbch = [30.0, 39.0, 65.0, 75.0, 85.0]
         p.campaign.cloudiness_per_date = [0.0, 0.5, 0.1, 0.8, 0.2]
         p.campaign.captures_per_plot = 2
+    elif preset == "seasons":
+        # four trials over two seasons, one capture per plot and date at 1/8 resolution:
+        # 32 plots x 5 (2020) or 4 (2021) dates = 144 canopy captures
+        p.sensor.resolution_scale = 0.125
+        p.campaign.name = "sim-seasons"
+        p.campaign.captures_per_plot = 1
+        p.campaign.harvest_references = True
+        p.campaign.cloudiness_per_date = [0.0, 0.4, 0.1, 0.7, 0.2, 0.0, 0.5, 0.3, 0.1]
+        trials = []
+        for trial, variety, sowing, density, stages in SEASON_TRIALS:
+            scen = (
+                [(list(map(float, n)), f) for n, f in TABLE5_EXTREMES]
+                if trial.endswith("FP")
+                else [(list(map(float, n)), "32-39-65") for n in TABLE3]
+            )
+            trials.append(
+                TrialParams(
+                    trial=trial,
+                    variety=variety,
+                    sowing_date=sowing,
+                    plant_density=density,
+                    treatments=[n for n, _ in scen],
+                    fungicide=[f for _, f in scen],
+                    stages_bbch=stages,
+                )
+            )
+        p.campaign.trials = trials
     elif preset == "calibration":
         p.sensor.resolution_scale = 0.25
         p.campaign.name = "sim-calibration"
     else:
-        raise ValueError(f"unknown preset {preset!r}: choose small, trial or calibration")
+        raise ValueError(f"unknown preset {preset!r}: choose small, trial, seasons or calibration")
     return p
 
 
@@ -185,7 +240,9 @@ def simulate_campaign(
         Folder to write (created).
     preset
         ``"small"`` (2 plots x 2 dates x 2 captures, quarter resolution), ``"trial"``
-        (trial 20-FP, 16 scenarios x 5 dates x 2 captures, half resolution) or
+        (trial 20-FP, 16 scenarios x 5 dates x 2 captures, half resolution), ``"seasons"``
+        (trials 20-F, 20-FP, 21-F, 21-FP, 8 plots each, 5 or 4 dates, 1 capture, 1/8
+        resolution; ``treatments_per_trial`` / ``stages_per_trial`` make it smaller) or
         ``"calibration"`` (chessboards, heated-disk target, panel exposure series).
     seed
         Seed of every random draw.
@@ -260,36 +317,93 @@ def write_common(out: Path, p: SimulationParams, rig_dict: dict, extra_paths: di
     return out / "campaign.toml"
 
 
+def campaign_trials(c: CampaignParams) -> list[TrialParams]:
+    """The trials of a campaign: ``c.trials``, or the one trial of the single-trial fields.
+
+    A trial without ``stages_bbch`` takes the campaign's; ``c.treatments_per_trial`` and
+    ``c.stages_per_trial`` keep that many treatments / stages of every trial, evenly spaced
+    through its list.
+    """
+    if c.trials:
+        trials = [t.model_copy(deep=True) for t in c.trials]
+    else:
+        trials = [
+            TrialParams(
+                trial=c.trial,
+                variety=c.variety,
+                sowing_date=c.sowing_date,
+                treatments=c.treatments,
+                fungicide=c.fungicide,
+                blocks=c.blocks,
+            )
+        ]
+    for t in trials:
+        if len(t.treatments) != len(t.fungicide):
+            raise ValueError(f"trial {t.trial}: one fungicide entry per treatment is needed")
+        if c.treatments_per_trial is not None:
+            keep = _evenly(len(t.treatments), c.treatments_per_trial)
+            t.treatments = [t.treatments[i] for i in keep]
+            t.fungicide = [t.fungicide[i] for i in keep]
+        if t.stages_bbch is None:
+            t.stages_bbch = list(c.stages_bbch)
+        if c.stages_per_trial is not None:
+            t.stages_bbch = [
+                t.stages_bbch[i] for i in _evenly(len(t.stages_bbch), c.stages_per_trial)
+            ]
+    return trials
+
+
+def _evenly(n: int, k: int) -> list[int]:
+    """``k`` indices of ``range(n)`` evenly spaced, first and last included (all if k >= n)."""
+    if k >= n:
+        return list(range(n))
+    return sorted({int(round(x)) for x in np.linspace(0, n - 1, k)})
+
+
 def _write_campaign(out: Path, p: SimulationParams) -> Path:
     c = p.campaign
     rig_dict = _rig(p)
     rig = RigConfig.model_validate(rig_dict)
     sensors = list(rig.cameras)
-    sowing = date.fromisoformat(c.sowing_date)
-    days = [date_of_stage(sowing, b, p.seed) for b in c.stages_bbch]
-    weather = _weather(p, sowing, max(days), days)
+    trials = campaign_trials(c)
+    sowings = [date.fromisoformat(t.sowing_date) for t in trials]
+    # imaging dates of each trial (its own sowing and stages); the campaign images every
+    # trial due on a date in one session, dates in calendar order
+    trial_days = [
+        [date_of_stage(sow, b, p.seed) for b in t.stages_bbch]
+        for t, sow in zip(trials, sowings, strict=True)
+    ]
+    days = sorted({d for ds in trial_days for d in ds})
+    weather = _weather(p, min(sowings), max(days), days)
     weather[list(WEATHER_COLUMNS)].to_csv(out / "weather.csv", index=False)
 
     plots = []
     k = 0
-    for blk in range(1, c.blocks + 1):
-        for ti, (n, f) in enumerate(zip(c.treatments, c.fungicide, strict=True)):
-            k += 1
-            plots.append(
-                {
-                    "plot_id": f"P{k:03d}",
-                    "trial": c.trial,
-                    "block": blk,
-                    "treatment": f"T{ti + 1:02d}",
-                    "n_tillering": n[0],
-                    "n_stem": n[1],
-                    "n_flag": n[2],
-                    "fungicide": f,
-                    "sowing_date": c.sowing_date,
-                    "variety": c.variety,
-                }
-            )
+    for ti, t in enumerate(trials):
+        for blk in range(1, t.blocks + 1):
+            for tr, (n, f) in enumerate(zip(t.treatments, t.fungicide, strict=True)):
+                k += 1
+                plots.append(
+                    {
+                        "plot_id": f"P{k:03d}",
+                        "trial": t.trial,
+                        "block": blk,
+                        "treatment": f"T{tr + 1:02d}",
+                        "n_tillering": n[0],
+                        "n_stem": n[1],
+                        "n_flag": n[2],
+                        "fungicide": f,
+                        "sowing_date": t.sowing_date,
+                        "variety": t.variety,
+                        "_trial": ti,
+                    }
+                )
     pd.DataFrame(plots)[list(SIM_PLOT_COLUMNS)].to_csv(out / "plots.csv", index=False)
+
+    def state(pl: dict, tt: float):
+        t = trials[pl["_trial"]]
+        n = (pl["n_tillering"], pl["n_stem"], pl["n_flag"])
+        return crop_state(tt, n, pl["fungicide"], plant_density=t.plant_density)
 
     extent = scene_extent(full_rig(p.rig.name), p.scene.camera_height_m, p.scene.margin_m)
     has_ils = sim_rig.rig_has_ils(p.rig.name)
@@ -308,7 +422,9 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
             hours=c.start_hour
         )
         wday = weather[weather["_date"] == day]
-        tt = thermal_time(sowing, day, p.seed)
+        today = [ti for ti, ds in enumerate(trial_days) if day in ds]
+        tt_of = {ti: thermal_time(sowings[ti], day, p.seed) for ti in today}
+        plots_today = [pl for pl in plots if pl["_trial"] in tt_of]
         rain_3d = weather[(weather["_date"] <= day) & (weather["_date"] > day - timedelta(days=3))][
             "precipitation_mm"
         ].sum()
@@ -316,7 +432,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
         seq = []
         if c.panel_captures:
             seq.append(("panel", None, 0))
-        for pl in plots:
+        for pl in plots_today:
             for pos in range(c.captures_per_plot):
                 seq.append(("canopy", pl, pos))
         if c.panel_captures:
@@ -349,9 +465,7 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
             )
             if kind == "canopy":
                 pi_ = plots.index(pl)
-                crop = crop_state(
-                    tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"]
-                )
+                crop = state(pl, tt_of[pl["_trial"]])
                 scene = build_scene(
                     crop,
                     extent,
@@ -430,12 +544,12 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 base,
             )
         for pi_, pl in enumerate(plots):
-            crop = crop_state(tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"])
-            final = crop_state(
-                final_tt, (pl["n_tillering"], pl["n_stem"], pl["n_flag"]), pl["fungicide"]
-            ).yield_t_ha
+            if pl["_trial"] not in tt_of:
+                continue
+            crop = state(pl, tt_of[pl["_trial"]])
+            final = state(pl, final_tt).yield_t_ha
             rrng = np.random.default_rng([p.seed, pi_, di, 23])
-            for var, val, unit in reference_rows(crop, rrng, final):
+            for var, val, unit in reference_rows(crop, rrng, final, c.harvest_references):
                 ref_rows.append(
                     {
                         "plot_id": pl["plot_id"],
@@ -454,6 +568,20 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 }
             )
 
+    harvest = [date_of_stage(sow, 89, p.seed) for sow in sowings]
+    if c.harvest_references:  # the grain yield of every plot, once, on its harvest day
+        for pi_, pl in enumerate(plots):
+            final = state(pl, final_tt).yield_t_ha
+            var, val, unit = yield_reference(final, np.random.default_rng([p.seed, pi_, 29]))
+            ref_rows.append(
+                {
+                    "plot_id": pl["plot_id"],
+                    "date": harvest[pl["_trial"]].isoformat(),
+                    "variable": var,
+                    "value": round(val, 4),
+                    "unit": unit,
+                }
+            )
     if pending is not None:
         truth_rows.append(pending.result())
     writer.shutdown(wait=True)
@@ -470,6 +598,16 @@ def _write_campaign(out: Path, p: SimulationParams) -> Path:
                 "params": p.model_dump(),
                 "rig": p.rig.name,
                 "dates": [d.isoformat() for d in days],
+                "trials": [
+                    {
+                        "trial": t.trial,
+                        "sowing_date": t.sowing_date,
+                        "stages_bbch": t.stages_bbch,
+                        "dates": [d.isoformat() for d in ds],
+                        "harvest_date": h.isoformat(),
+                    }
+                    for t, ds, h in zip(trials, trial_days, harvest, strict=True)
+                ],
                 "ils_miscalibration": miscal if has_ils else {},
                 "scene_extent_m": list(extent),
             },

@@ -10,7 +10,9 @@ import typer
 
 def simulate(
     out: Annotated[Path, typer.Option("--out", help="Campaign folder to write")],
-    preset: Annotated[str, typer.Option("--preset", help="small | trial | calibration")] = "small",
+    preset: Annotated[
+        str, typer.Option("--preset", help="small | trial | seasons | calibration")
+    ] = "small",
     seed: Annotated[int, typer.Option("--seed", help="Seed of every random draw")] = 0,
     rig: Annotated[
         str,

@@ -130,6 +130,14 @@ class CropState:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
+def critical_n_concentration(dry_matter: float) -> float:
+    """Critical N concentration (%) of the dilution curve at a dry matter (t/ha).
+
+    ``%Nc = 5.35 DM^-0.442`` above 1.55 t/ha and 4.4 % below (Justes et al. 1994).
+    """
+    return 4.4 if dry_matter < 1.55 else float(5.35 * dry_matter**-0.442)
+
+
 def fungicide_protection(fungicide: str, tt: float) -> float:
     """Protection 0..1 at thermal time ``tt`` given the BBCH stages of application.
 
@@ -215,7 +223,7 @@ def crop_state(
     dm_max = 6.0 + 12.0 * f_final
     dm = 0.2 + dm_max * _logistic(tt, 1500.0, 220.0)
     nni = min(1.25, 0.3 + 0.9 * f_all)
-    nc = 4.4 if dm < 1.55 else 5.35 * dm**-0.442
+    nc = critical_n_concentration(dm)
     n_conc = nni * nc
     n_content = n_conc * dm * 10.0
 
@@ -259,12 +267,51 @@ SAMPLING_CV = {
 }
 
 
-def reference_rows(state: CropState, rng: np.random.Generator, final_yield: float) -> list[tuple]:
-    """(variable, value, unit) rows of references.csv with destructive-sampling noise."""
+def reference_rows(
+    state: CropState,
+    rng: np.random.Generator,
+    final_yield: float,
+    sampled: bool = False,
+) -> list[tuple]:
+    """(variable, value, unit) rows of references.csv with destructive-sampling noise.
+
+    Every value is the model's times ``1 + N(0, CV)`` (:data:`SAMPLING_CV`), floored at 0.
+
+    Parameters
+    ----------
+    state
+        Crop state of the plot at the sampling date.
+    rng
+        Generator of the sampling noise.
+    final_yield
+        The plot's yield at maturity (t/ha).
+    sampled
+        False (the default): every variable draws its own noise and the final yield is
+        repeated at every date. True: as a laboratory derives them from one sample (the
+        thesis of S. Dandrifosse, *Dynamics of wheat organs by close-range multimodal
+        machine vision*, Ch. III §3.1): dry matter and %N are drawn, N content = %N x DM
+        x 10 kgN/ha and NNI = %N / %Nc(DM) follow from them (CV ≈ 8.9 % and 5.3 %, the
+        :data:`SAMPLING_CV` values, but correlated with their inputs), and no yield row
+        (:func:`yield_reference` gives it once, at harvest).
+    """
 
     def noisy(key: str, value: float) -> float:
         return float(max(0.0, value * (1 + rng.normal(0, SAMPLING_CV[key]))))
 
+    if sampled:
+        lai = noisy("lai", state.lai)
+        dm = noisy("dry_matter", state.dry_matter)
+        n_conc = noisy("n_concentration", state.n_concentration)
+        rows = [
+            ("LAI", lai, "m2/m2"),
+            ("dry_matter", dm, "t/ha"),
+            ("n_concentration", n_conc, "%"),
+            ("n_content", n_conc * dm * 10.0, "kgN/ha"),
+            ("NNI", n_conc / critical_n_concentration(dm), "1"),
+        ]
+        if state.ear_density > 0:
+            rows.append(("ear_density", noisy("ear_density", state.ear_density), "ears/m2"))
+        return rows
     rows = [
         ("LAI", noisy("lai", state.lai), "m2/m2"),
         ("dry_matter", noisy("dry_matter", state.dry_matter), "t/ha"),
@@ -276,3 +323,9 @@ def reference_rows(state: CropState, rng: np.random.Generator, final_yield: floa
         rows.append(("ear_density", noisy("ear_density", state.ear_density), "ears/m2"))
     rows.append(("yield", noisy("yield", final_yield), "t/ha"))
     return rows
+
+
+def yield_reference(final_yield: float, rng: np.random.Generator) -> tuple:
+    """(variable, value, unit) of the plot's harvested grain yield (t/ha), CV 4 %."""
+    value = float(max(0.0, final_yield * (1 + rng.normal(0, SAMPLING_CV["yield"]))))
+    return ("yield", value, "t/ha")

@@ -205,6 +205,32 @@ class RigParams(Section):
         return value
 
 
+class TrialParams(Section):
+    """One trial of a multi-trial campaign (``CampaignParams.trials``): its own plots,
+    sowing and imaging stages."""
+
+    trial: str = field(..., description="Trial id (the plots.csv trial column)")
+    variety: str = field("Mentor", description="Variety name")
+    sowing_date: str = field("2020-10-20", description="Sowing date (ISO)")
+    plant_density: float = field(
+        275.0, description="Plants per m² (the sowing density, as the other presets)", gt=0
+    )
+    treatments: list[list[float]] = Field(
+        default_factory=lambda: [[0, 0, 0], [60, 60, 60]],
+        description="N inputs (kgN/ha) at tillering, stem elongation, flag leaf per treatment",
+    )
+    fungicide: list[str] = Field(
+        default_factory=lambda: ["32-39-65", "32-39-65"],
+        description="Fungicide BBCH stages per treatment ('' = unprotected)",
+    )
+    blocks: int = field(1, description="Replicates of every treatment", ge=1)
+    stages_bbch: list[float] | None = Field(
+        default=None,
+        description="BBCH stage of each imaging date of this trial (None: the campaign's "
+        "stages_bbch)",
+    )
+
+
 class CampaignParams(Section):
     """Which plots, dates and captures a campaign holds."""
 
@@ -240,6 +266,31 @@ class CampaignParams(Section):
     )
     write_correspondence: bool = field(
         True, description="Write master -> slave correspondence maps in truth/"
+    )
+    trials: list[TrialParams] = Field(
+        default_factory=list,
+        description="Several trials in one campaign folder (each its own plots, sowing, "
+        "treatments and stages; plot ids run across trials); empty: one trial made of the "
+        "trial, variety, sowing_date, treatments, fungicide and blocks fields above",
+    )
+    treatments_per_trial: int | None = field(
+        None,
+        description="Keep N treatments of every trial, evenly spaced through its list (the "
+        "first and the last for N = 2; a smaller campaign); None keeps them all",
+        ge=1,
+    )
+    stages_per_trial: int | None = field(
+        None,
+        description="Keep N imaging stages of every trial, evenly spaced (first and last "
+        "included for N >= 2); None keeps them all",
+        ge=1,
+    )
+    harvest_references: bool = field(
+        False,
+        description="references.csv as sampled: N content and NNI computed from the noisy %N "
+        "and dry matter of the same sample, yield once per plot at harvest (BBCH 89); False "
+        "draws every variable's noise independently and repeats the final yield at every "
+        "date",
     )
 
 
