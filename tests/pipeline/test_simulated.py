@@ -23,6 +23,7 @@ placement"). The tolerances stay those of the radiometric chain.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import duckdb
 import numpy as np
@@ -187,6 +188,20 @@ def test_image_reflectance_matches_truth(runs, seed):
         assert ndvi == pytest.approx(truth["indices"]["image"]["ndvi"], abs=0.05)
 
 
+def _parallax_floor(truth: Path) -> float:
+    """Plant-mask error (%) of a perfect registration: ms900's truth labels taken at the true
+    master -> ms900 correspondences, against the master's truth labels."""
+    master = tifffile.imread(truth / "ms800" / "labels.tif")
+    slave = tifffile.imread(truth / "ms900" / "labels.tif")
+    x, y = tifffile.imread(truth / "correspondence" / "ms900.tif")
+    h, w = slave.shape
+    ok = np.isfinite(x) & np.isfinite(y) & (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    seen = slave[np.round(np.where(ok, y, 0)).astype(int), np.round(np.where(ok, x, 0)).astype(int)]
+    plant_slave = ok & (seen != 0) & (seen < 5)
+    plant_master = (master != 0) & (master < 5)
+    return float(100 * np.sum(plant_slave & ~plant_master) / max(np.sum(plant_slave), 1))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
 def test_panel_captures_measure_their_reference_target(runs, seed):
@@ -216,8 +231,16 @@ def test_registration_and_masks_are_consistent(runs, seed):
     for cid in _canopy(folder):
         t = traits[traits.capture_id == cid].set_index(["organ", "trait"])
         # 900 nm plant pixels that are not plant at 800 nm (plant-mask error,
-        # docs/methods/registration.md#plant-mask-error): thesis 7-12 %
-        assert t.loc[("plant", "plant_mask_error"), "value"] < 10.0
+        # docs/methods/registration.md#plant-mask-error): thesis 7-12 %. Part of it is no
+        # registration error: the ms900 lens, 35 mm from ms800, sees the soil through the
+        # canopy's gaps past other leaves, so that even with the true correspondences some
+        # master soil pixels are leaf at 900 nm (the parallax floor, from the truth files).
+        # With the field-like gap fraction (8-11 % soil in the image at BBCH 65) the floor
+        # is 4.6-7.9 % and the total 9.7-12.2 % (seeds 1-3; the former, too opaque canopy
+        # gave 0.7-2.4 % and 4.1-7.5 %): the registration's own share, the total minus the
+        # floor, stayed 1.8-5.2 points (3.4-5.1 before), and that is what is bounded
+        pme = t.loc[("plant", "plant_mask_error"), "value"]
+        assert pme - _parallax_floor(folder / "truth" / cid) < 7.0
         truth = json.loads((folder / "truth" / cid / "summary.json").read_text())
         assert t.loc[("image", "plant_ratio"), "value"] == pytest.approx(
             truth["ratio_plant"], abs=0.12
