@@ -195,12 +195,20 @@ def test_otsu_is_refused_between_green_and_yellow_tissue():
 @pytest.mark.slow
 def test_plant_mask_against_the_simulator_truth(sim_rgb):
     """Green or yellow on the thesis-rig simulator (quarter size), measured plant-ratio
-    errors: BBCH 32 +0.023 (raw DN) / +0.028 (gains); BBCH 65 -0.001 (gains; raw: Otsu splits
-    sunlit from shaded leaves, 43 % unresolved, refused); BBCH 85 -0.033 (raw) / -0.118
-    (gains: pale ears are soil-coloured). Tolerances: those values + 0.02."""
+    errors: BBCH 32 +0.014 (raw DN) / +0.027 (gains); BBCH 65 +0.026 (gains; raw: Otsu splits
+    sunlit from shaded leaves, 32 % unresolved, refused); BBCH 85 +0.033 (raw) / -0.041
+    (gains: pale ears are soil-coloured, shaded soil green-lit). Tolerances: those values +
+    0.02 (0.14 kept at BBCH 85 with gains, where the two errors partly cancel).
+
+    The errors above zero are shaded soil taken for plant: lit by light the leaves scattered
+    and transmitted, it is green enough for Excess Red (sunlit soil never is). Before the
+    canopy's gap fraction was made field-like the image at BBCH 65 held 1.4 % soil and the
+    error was -0.001 (tolerance 0.02); it now holds 8.8 % soil, mostly shaded, 39 % of which
+    passes, which is the BBCH 32 error (+0.027 there, 2.7 % of the image) at heading.
+    """
     expect = {  # bbch: (raw |error|, gains |error|), None = refused
         32.0: (0.045, 0.05),
-        65.0: (None, 0.02),
+        65.0: (None, 0.05),
         85.0: (0.055, 0.14),
     }
     for bbch, (rgb, truth, gains) in sim_rgb.items():
