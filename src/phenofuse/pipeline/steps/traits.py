@@ -64,6 +64,21 @@ def _fused(ctx: StepContext, p: TraitParams, stack, masks):
     fm = ctx.product("fused_mask").astype(bool)
     if fm.shape != stack.shape[:2]:
         return stack, masks, ""
+    n = int(np.count_nonzero(fm))
+    if n < p.min_organ_pixels:
+        # nothing to average on (leaves a few pixels wide, eroded away at a low resolution):
+        # every organ would keep its own mask but read a window mean that is NaN everywhere
+        ctx.warn(
+            Qc(
+                "fused_mask_too_small",
+                f"the registration's fused plant mask holds {n} pixels (< [traits] "
+                f"min_organ_pixels = {p.min_organ_pixels}): organ statistics on the organ "
+                "masks and the BRF as they are, without fusion",
+                "info",
+                fix="image at a higher resolution, or lower the strategy's erosion_px",
+            )
+        )
+        return stack, masks, ""
     window = int(fusion.get("window_px", 1))
     stack, masks = fused_organ_inputs(stack, masks, fm, window, p.min_organ_pixels)
     return stack, masks, f"[fused(erosion={fusion.get('erosion_px')}px,window={window}px)]"
@@ -165,7 +180,7 @@ STEP = Step(
     uses=("register",),
     section="traits",
     context=("weather",),
-    version="3",
+    version="4",
     traits=("per-organ brf_<nm>", "vegetation indices", "temperature", "cwsi"),
     description="BRF, vegetation indices (ndvi, ndre, cirededge) and temperature per organ "
     "(on the registration's fused products)",
