@@ -313,7 +313,9 @@ class CameraRender:
     reflectance: np.ndarray  # (H, W, C) float32 effective reflectance rho_eff
     depth: np.ndarray  # (H, W) float32 camera-frame z (m), NaN = no hit
     labels: np.ndarray  # (H, W) uint8 organ code (scene.SOIL .. scene.DAMAGED)
-    sunlit: np.ndarray  # (H, W) bool direct sun reaches the point
+    #: (H, W) bool direct sun reaches the viewed face (a back-lit leaf, lit on its far face,
+    #: is not: an image shows it dark, lit only by transmission)
+    sunlit: np.ndarray
     temperature: np.ndarray  # (H, W) float32 true surface temperature (°C)
     emissivity: np.ndarray  # (H, W) float32
     sky_view: np.ndarray  # (H, W) float32
@@ -615,7 +617,7 @@ def render_camera(
         reflectance=refl.reshape(H, W, nch),
         depth=depth.reshape(shape),
         labels=labels.reshape(shape),
-        sunlit=lit.reshape(shape),
+        sunlit=(lit & (cos_i >= 0)).reshape(shape),
         temperature=temp.reshape(shape),
         emissivity=emis.reshape(shape),
         sky_view=V.reshape(shape),
