@@ -310,3 +310,41 @@ def test_fronto_parallel_views_refused():
     res = calibrate_intrinsics(images, names, target, polarity="bright", max_focal_sd=None)
     assert abs(res.K[0, 0] / f - 1) > 0.2 and res.rms_px < 0.1
     assert max(res.tilts_deg.values()) < 10
+
+
+@pytest.mark.parametrize("p12", [(0.0, 0.0), (0.004, -0.003)], ids=["none", "decentred"])
+def test_tangential_terms_only_where_the_lens_has_them(p12):
+    """p1 p2 trade against the principal point: fitted on a lens without decentring they
+    move it by pixels at the same residual. The BIC rule (tangential_by_bic) keeps them
+    for a decentred lens and fixes them at 0 otherwise; corners projected with OpenCV's
+    model, 0.05 px noise, 18 tilted views of a 9 x 6 board at 320 x 256 px."""
+    from phenofuse.calibrate.intrinsics import tangential_by_bic
+
+    K = np.array([[461.0, 0, 161.2], [0, 461.5, 126.9], [0, 0, 1]])
+    dist = np.array([0.02, -0.15, *p12, 0.0])
+    obj = ChessboardTarget(10, 7, 24.0).object_points().astype(np.float32)
+    rng = np.random.default_rng(7)
+    objs, imgs = [], []
+    for i in range(18):
+        ang = (rng.uniform(20, 40) * (-1) ** i, rng.uniform(20, 40) * (-1) ** (i // 2), 5.0)
+        R, t = _pose((0.24, 0.168), rng.uniform(0.55, 0.9), ang, rng.uniform(-0.1, 0.1, 2))
+        px = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, K, dist)[0].reshape(-1, 2)
+        imgs.append((px + rng.normal(0, 0.05, px.shape)).astype(np.float32).reshape(-1, 1, 2))
+        objs.append(obj.reshape(-1, 1, 3))
+    n = sum(len(i) for i in imgs)
+    fits = {
+        t: cv2.calibrateCamera(
+            objs,
+            imgs,
+            (320, 256),
+            None,
+            None,
+            flags=cv2.CALIB_FIX_K3 | (0 if t else cv2.CALIB_ZERO_TANGENT_DIST),
+        )  # fmt: skip
+        for t in (False, True)
+    }
+    keep, note = tangential_by_bic(fits[False][0] ** 2 * n, fits[True][0] ** 2 * n, n)
+    assert keep == (p12 != (0.0, 0.0)), note
+    err = {t: np.abs(f[1][:2, 2] - K[:2, 2]).max() for t, f in fits.items()}
+    print(note, err)  # measured: none 1.05 px (1.88 with p1 p2), decentred 1.80 (3.51 without)
+    assert err[keep] < min(2.0, err[not keep])

@@ -16,6 +16,7 @@ left -> right pose and the left camera's rig pose into the right camera's rig po
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -75,6 +76,9 @@ class IntrinsicsResult:
         Image name -> angle (deg) between the target's normal and the optical axis.
     image_points : dict
         Image name -> (N, 2) key points used (px), ordered as the target's object points.
+    tangential_note : str
+        Why ``p1, p2`` were or were not estimated (:func:`tangential_by_bic`; empty when
+        the caller decided).
     """
 
     K: np.ndarray
@@ -91,6 +95,7 @@ class IntrinsicsResult:
     std_px: dict[str, float] = field(default_factory=dict)
     tilts_deg: dict[str, float] = field(default_factory=dict)
     image_points: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+    tangential_note: str = ""
 
     def camera_fields(self) -> dict:
         """``[cameras.NAME]`` keys: width, height, fx, fy, cx, cy, distortion."""
@@ -335,6 +340,45 @@ def _flags(fix_k3: bool, tangential: bool) -> int:
     return flags
 
 
+def tangential_by_bic(rss_without: float, rss_with: float, n_points: int) -> tuple[bool, str]:
+    """Whether the tangential coefficients p1, p2 earn their place (Bayesian information
+    criterion).
+
+    ``p1, p2`` trade against the principal point: on a lens without decentring they
+    absorb noise and move ``cx, cy`` by pixels at the same residual (measured on the
+    simulator's 320 x 256 views: 3.3 px with them, 0.4 px without, RMS 0.131 px both).
+    They are kept when ``2 N ln(RSS0 / RSS1) > 2 ln(2 N)`` (two more parameters, ``2 N``
+    coordinates of ``N`` points), i.e. when they lower the residual sum of squares by
+    more than about ``ln(2 N) / N`` (0.4 % for 18 views of 54 corners).
+
+    Parameters
+    ----------
+    rss_without, rss_with
+        Residual sums of squares (px²) of the fits without and with ``p1, p2``.
+    n_points
+        Key points over all views.
+
+    Returns
+    -------
+    tuple
+        (keep them, a sentence saying why).
+    """
+    n_obs = 2 * n_points
+    gain = n_obs * math.log(max(rss_without, 1e-300) / max(rss_with, 1e-300))
+    need = 2 * math.log(n_obs)
+    drop = 100 * (1 - rss_with / rss_without) if rss_without > 0 else 0.0
+    if gain > need:
+        return True, (
+            f"tangential p1 p2 estimated: they lower the squared residuals by {drop:.2f} % "
+            f"(BIC needs {100 * (1 - math.exp(-need / n_obs)):.2f} %)"
+        )
+    return False, (
+        f"tangential p1 p2 fixed at 0: they lower the squared residuals by only "
+        f"{drop:.2f} % (BIC needs {100 * (1 - math.exp(-need / n_obs)):.2f} %) and would "
+        "move the principal point instead"
+    )
+
+
 def _per_view_errors(obj, img, rvecs, tvecs, K, dist) -> list[np.ndarray]:
     out = []
     for o, p, r, t in zip(obj, img, rvecs, tvecs, strict=True):
@@ -426,7 +470,7 @@ def calibrate_intrinsics(
     target: Target,
     polarity: Literal["dark", "bright"] = "dark",
     fix_k3: bool = True,
-    tangential: bool = True,
+    tangential: bool | None = None,
     min_images: int = 3,
     window_frac: float | None = 0.4,
     max_view_error_ratio: float | None = 2.5,
@@ -454,7 +498,8 @@ def calibrate_intrinsics(
     fix_k3
         Keep the 6th-order radial coefficient at 0 (stable with few or small targets).
     tangential
-        Estimate the tangential coefficients p1, p2.
+        Estimate the tangential coefficients p1, p2: True, False, or None (default) to
+        decide by :func:`tangential_by_bic` on the final views.
     min_images
         Fewest images with a detected target (also the fewest the second pass keeps).
     window_frac
@@ -482,7 +527,7 @@ def calibrate_intrinsics(
     found, rejected, size = _detect_all(images, names, target, polarity, window_frac)
     if len(found) < min_images:
         _too_few(found, rejected, images, names, target, polarity, min_images)
-    flags = _flags(fix_k3, tangential)
+    flags = _flags(fix_k3, bool(tangential))
     used = list(found)
     dropped: dict[str, float] = {}
     for second in (False, True):
@@ -499,6 +544,16 @@ def calibrate_intrinsics(
             break
         dropped = {n: float(e) for n, e, b in zip(used, view, bad, strict=True) if b}
         used = [n for n, b in zip(used, bad, strict=True) if not b]
+    tangential_note = ""
+    if tangential is None:
+        n_pts = sum(len(i) for i in img)
+        alt = cv2.calibrateCameraExtended(
+            obj, img, size, None, None, flags=_flags(fix_k3, True)
+        )  # fmt: skip
+        keep, tangential_note = tangential_by_bic(rms**2 * n_pts, alt[0] ** 2 * n_pts, n_pts)
+        if keep:
+            rms, K, dist, rvecs, tvecs, std = alt[:6]
+            errs = _per_view_errors(obj, img, rvecs, tvecs, K, dist)
     tilts = view_tilts_deg(rvecs)
     check_focal_constrained(K, std, tilts, camera, max_focal_sd)
     sd = np.asarray(std, float).ravel()
@@ -517,6 +572,7 @@ def calibrate_intrinsics(
         std_px={k: float(v) for k, v in zip(("fx", "fy", "cx", "cy"), sd[:4], strict=True)},
         tilts_deg={n: float(a) for n, a in zip(used, tilts, strict=True)},
         image_points={n: found[n] for n in used},
+        tangential_note=tangential_note,
     )
 
 
@@ -595,7 +651,7 @@ def calibrate_stereo(
     names: Sequence[str],
     board: ChessboardTarget,
     fix_k3: bool = True,
-    tangential: bool = True,
+    tangential: bool | None = None,
     min_pairs: int = 3,
     max_focal_sd: float | None = MAX_FOCAL_SD,
 ) -> StereoCalibrationResult:
@@ -651,10 +707,23 @@ def calibrate_stereo(
             f"board found in both views of {len(used)} pairs, {min_pairs} needed "
             f"(rejected: {', '.join(rejected) or 'none'})",
         )
-    flags = _flags(fix_k3, tangential)
     obj = [board.object_points().reshape(-1, 1, 3) for _ in used]
     pl = [fl[n].reshape(-1, 1, 2) for n in used]
     pr = [fr[n].reshape(-1, 1, 2) for n in used]
+    notes = {}
+    if tangential is None:  # p1 p2 for both cameras if either camera's BIC asks for them
+        n_pts = sum(len(p) for p in pl)
+        keep = False
+        for pts, cam in ((pl, "left"), (pr, "right")):
+            rss = [
+                cv2.calibrateCamera(obj, pts, size_l, None, None, flags=_flags(fix_k3, t))[0]
+                ** 2 * n_pts
+                for t in (False, True)
+            ]  # fmt: skip
+            k, notes[cam] = tangential_by_bic(rss[0], rss[1], n_pts)
+            keep |= k
+        tangential = keep
+    flags = _flags(fix_k3, tangential)
     alone = []
     for pts, cam in ((pl, "left camera"), (pr, "right camera")):
         out = cv2.calibrateCameraExtended(obj, pts, size_l, None, None, flags=flags)
@@ -687,7 +756,7 @@ def calibrate_stereo(
         tv_r.append(R @ np.asarray(t).reshape(3, 1) + T.reshape(3, 1))
     err_r = _per_view_errors(obj, pr, rv_r, tv_r, K2, d2)
 
-    def result(K, d, errs, rv, tv, rej, pts):
+    def result(K, d, errs, rv, tv, rej, pts, note):
         return IntrinsicsResult(
             K=K,
             dist=np.asarray(d).ravel(),
@@ -700,12 +769,13 @@ def calibrate_stereo(
             rvecs=[np.asarray(v).ravel() for v in rv],
             tvecs=[np.asarray(v).ravel() for v in tv],
             image_points={n: pts[n] for n in used},
+            tangential_note=note,
         )
 
     per_view = np.asarray(per_view).reshape(len(used), 2)
     return StereoCalibrationResult(
-        left=result(K1, d1, err_l, rvecs, tvecs, rej_l, fl),
-        right=result(K2, d2, err_r, rv_r, tv_r, rej_r, fr),
+        left=result(K1, d1, err_l, rvecs, tvecs, rej_l, fl, notes.get("left", "")),
+        right=result(K2, d2, err_r, rv_r, tv_r, rej_r, fr, notes.get("right", "")),
         R=np.asarray(R, float),
         T=np.asarray(T, float).ravel(),
         baseline_m=float(np.linalg.norm(T)),
