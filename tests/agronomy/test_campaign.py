@@ -10,6 +10,8 @@ nitrogen must get the letter ``a`` on the late dates.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -151,3 +153,14 @@ def test_without_weather_the_reasons_say_so(season):
     assert "capture_times" not in r.tables and "dynamics" not in r.tables
     reasons = " ".join(r.notes.reason)
     assert "no weather table" in reasons
+
+
+def test_about_says_what_the_tables_mean(result):
+    """The time axis, its unit and the periods travel with the tables."""
+    about = result.tables["about"].set_index("key")["value"]
+    assert about["time_axis"] in ("pvtu", "thermal_time") and "°C·d" in about["time_unit"]
+    assert json.loads(about["periods"]) == {
+        "ear_fertility": [412.0, 725.0],
+        "grain_filling": [725.0, 1139.0],
+    }
+    assert about["alpha"] == "0.05"

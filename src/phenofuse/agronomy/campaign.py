@@ -15,7 +15,10 @@ What is computed (docs/methods/README.md#campaign-analysis):
 5. per trait of ``[analysis.stats] traits`` and per date, Tukey HSD letters between the
    treatments (``letters``) and the two-way mixed ANOVA (``anova``);
 6. PLSR models from the image traits to each reference variable (``models``) and the yield
-   models (``yield_models``).
+   models (``yield_models``);
+7. what the tables mean and where they come from (``about``: time axis and its unit, the
+   periods, the parameters that shape the results; :func:`analyse_campaign` adds the
+   software version, the configuration hash and the run whose traits were analysed).
 
 Each step runs when its inputs exist; otherwise the reason lands in ``notes``.
 """
@@ -307,7 +310,47 @@ def analyse_tables(
 
         fit_campaign_models(plot_dates, refs, summary, p, result, notes)
     result.notes = pd.DataFrame(notes, columns=NOTE_COLUMNS)
+    result.tables["about"] = about_table(p)
     return result
+
+
+#: Columns of the ``about`` table.
+ABOUT_COLUMNS = ("key", "value", "description")
+
+
+def about_table(params: AnalysisParams, **provenance: str) -> pd.DataFrame:
+    """What the analysis tables mean: one row per setting that shapes them.
+
+    Parameters
+    ----------
+    params
+        ``[analysis]``.
+    **provenance
+        Further rows (key = value), e.g. ``phenofuse_version``, ``config_hash``, ``run_id``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``key, value, description`` (values as strings).
+    """
+    import json
+
+    d = params.dynamics
+    unit = "°C·d" if d.time_axis == "thermal_time" else "PVTU (°C·d)"
+    rows = [
+        ("time_axis", d.time_axis, "time axis of curves, periods and maxima (dynamics)"),
+        ("time_unit", unit, "unit of the time axis"),
+        ("periods", json.dumps(d.periods, sort_keys=True), "integration periods [start, end]"),
+        ("smoothing", str(d.smoothing), "smoothing of the season splines"),
+        ("thermal_base_c", f"{params.thermal_time.base_temperature_c:g}", "base temperature (°C)"),
+        ("alpha", f"{params.stats.alpha:g}", "significance level of ANOVA and Tukey letters"),
+        ("models_average_by", params.models.average_by, "samples of the PLSR models"),
+        ("models_max_days_apart", f"{params.models.max_days_apart:g}",
+         "largest gap between an image date and its reference (d)"),
+        ("models_seed", str(params.models.random_seed), "seed of the validation splits"),
+    ]  # fmt: skip
+    rows += [(k, str(v), "provenance") for k, v in provenance.items()]
+    return pd.DataFrame(rows, columns=ABOUT_COLUMNS)
 
 
 # ------------------------------------------------------------------------------------------
@@ -367,6 +410,10 @@ def analyse_campaign(config_path: str | Path, write: bool = True) -> AnalysisRes
             "SELECT capture_id, plot_id, time FROM captures WHERE kind = 'canopy' "
             "ORDER BY time, capture_id"
         ).df()
+        last = con.execute(
+            "SELECT run_id, config_hash FROM runs WHERE finished_at IS NOT NULL "
+            "ORDER BY finished_at DESC LIMIT 1"
+        ).fetchone()
     finally:
         con.close()
     try:
@@ -396,6 +443,14 @@ def analyse_campaign(config_path: str | Path, write: bool = True) -> AnalysisRes
         weather=weather,
         references=refs,
         params=cfg.analysis,
+    )
+    from phenofuse import __version__
+
+    result.tables["about"] = about_table(
+        cfg.analysis,
+        phenofuse_version=__version__,
+        traits_run_id=last[0] if last else "",
+        run_config_hash=last[1] if last else "",
     )
     if write:
         write_analysis(result, out)
