@@ -31,21 +31,41 @@ class Qc:
         flagged) or ``"info"``.
     fix : str
         What the user can do (a key to set, a file to check), or ``""``.
+    traits : tuple of str
+        The traits of the step it concerns (``("leaf_angle_mean",)``); empty: every trait
+        of the step.
     """
 
     code: str
     message: str
     severity: Severity = "warning"
     fix: str = ""
+    traits: tuple[str, ...] = ()
 
-    def as_dict(self) -> dict[str, str]:
-        """The record as a JSON-serialisable dict (``code, message, severity, fix``)."""
-        return asdict(self)
+    def as_dict(self) -> dict:
+        """The record as a JSON-serialisable dict (``code, message, severity, fix`` and,
+        when it concerns only some traits, ``traits``)."""
+        d = asdict(self)
+        if self.traits:
+            d["traits"] = list(self.traits)
+        else:
+            del d["traits"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> Qc:
         """Inverse of :meth:`as_dict`."""
-        return cls(d["code"], d["message"], d.get("severity", "warning"), d.get("fix", ""))
+        return cls(
+            d["code"],
+            d["message"],
+            d.get("severity", "warning"),
+            d.get("fix", ""),
+            tuple(d.get("traits", ())),
+        )
+
+    def concerns(self, trait: str) -> bool:
+        """Whether the record flags ``trait`` (a trait of the step that met it)."""
+        return not self.traits or trait in self.traits
 
     def __str__(self) -> str:
         fix = f" (fix: {self.fix})" if self.fix else ""

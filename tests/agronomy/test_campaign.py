@@ -85,9 +85,13 @@ def _analyse(season, **changes):
                           references=refs, params=params)  # fmt: skip
 
 
+#: every image trait but [analysis.models] exclude (the default is the thesis' Table 17 set)
+ALL_TRAITS = {"min_samples": 8, "n_splits": 5, "max_components": 3, "features": []}
+
+
 @pytest.fixture(scope="module")
 def result(season):
-    return _analyse(season, models={"min_samples": 8, "n_splits": 5, "max_components": 3})
+    return _analyse(season, models=ALL_TRAITS)
 
 
 def test_every_capture_gets_its_thermal_time(result):
@@ -133,6 +137,19 @@ def test_plsr_finds_the_lai_and_leaves_conditions_out(result):
     assert {"dry_matter", "nni"} <= set(notes[notes.analysis == "models"].subject)
 
 
+def test_default_predictors_are_the_thesis_candidates(season):
+    """By default the models use the thesis' Table 17 predictors the run made (here the
+    plant and green ratios and the p95 height, not ndvi@plant) and name the others."""
+    r = _analyse(season, models={"min_samples": 8, "n_splits": 2, "max_components": 3})
+    assert r.models["lai"]["features"] == [
+        "plant_ratio@image",
+        "green_ratio@image",
+        "height_p95@plant",
+    ]
+    note = r.notes[(r.notes.analysis == "models") & (r.notes.subject == "features")]
+    assert "leaf_ratio@image" in note.reason.iloc[0] and "ndvi@plant" not in note.reason.iloc[0]
+
+
 def test_yield_models_rank_the_predictors(result):
     ym = result.tables["yield_models"]
     single = ym[ym.model == "single"]
@@ -141,7 +158,7 @@ def test_yield_models_rank_the_predictors(result):
 
 
 def test_analysing_twice_gives_identical_tables(season, result):
-    again = _analyse(season, models={"min_samples": 8, "n_splits": 5, "max_components": 3})
+    again = _analyse(season, models=ALL_TRAITS)
     assert set(again.tables) == set(result.tables)
     for name, table in result.tables.items():
         pd.testing.assert_frame_equal(table, again.tables[name], obj=name)

@@ -240,6 +240,9 @@ def test_mixed_anova_input_checks():
     with pytest.warns(UserWarning, match="1 plot_id\\(s\\) lack some date"):
         tab = mixed_anova_table(df.drop(index=[3]), "ear_density")
     assert tab.set_index("Source").at["treatment", "DF2"] == 11  # one plot left out
+    # one plot per treatment (an unreplicated trial): no residual, pingouin would divide by 0
+    with pytest.raises(ValueError, match="no residual degrees of freedom.*replicate"):
+        mixed_anova_table(_repeated(seed=7, effect=1.0, n_plots=1), "ear_density")
 
 
 def test_per_date_anova_matches_scipy():

@@ -26,6 +26,7 @@ Each step runs when its inputs exist; otherwise the reason lands in ``notes``.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -229,9 +230,13 @@ def _stats(
                 _note(notes, "stats", where, "mixed ANOVA needs 2 dates and 4 plots seen twice")
                 continue
             try:
-                a = mixed_anova_table(
-                    one, "value", within="date", between="treatment", subject="plot_id"
-                )
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always", UserWarning)
+                    a = mixed_anova_table(
+                        one, "value", within="date", between="treatment", subject="plot_id"
+                    )
+                for w in caught:  # e.g. plots without every date, left out
+                    _note(notes, "stats", where, f"mixed ANOVA: {w.message}")
             except ValueError as exc:
                 _note(notes, "stats", where, f"mixed ANOVA: {exc}")
             else:

@@ -171,9 +171,11 @@ def fit_campaign_models(plot_dates, refs, summary, params: AnalysisParams, resul
     info_cols = [c for c in ("plot_id", "trial", "treatment") if c in plot_dates.columns]
     plots_info = plot_dates[info_cols].drop_duplicates("plot_id")
     matched = match_references(plot_dates, refs[refs.variable != "yield"], p.max_days_apart)
-    features = _candidate_features(
-        [c for c in _feature_table(plot_dates).columns if c not in ("plot_id", "date")], params
-    )
+    columns = [c for c in _feature_table(plot_dates).columns if c not in ("plot_id", "date")]
+    features = _candidate_features(columns, params)
+    absent = [f for f in p.features if f not in columns]
+    if absent:
+        _note(notes, "models", "features", f"not in the trait table, left out: {', '.join(absent)}")
     rows, sample_tables = [], []
     for target in p.targets:
         sub = matched[matched.variable == target] if len(matched) else matched

@@ -394,6 +394,15 @@ def mixed_anova_table(
             UserWarning,
             stacklevel=2,
         )
+    complete = data[data[subject].isin(counts.index[counts == levels])]
+    n_subjects = complete[subject].nunique()
+    n_groups = complete[between].nunique()
+    if n_subjects - n_groups < 1:
+        raise ValueError(
+            f"{n_subjects} {subject}(s) seen at every {within} in {n_groups} {between} levels "
+            f"leave no residual degrees of freedom: each {between} level needs replicate "
+            f"{subject}s (blocks)"
+        )
     with _quiet():
         return pg.mixed_anova(
             data=data,

@@ -237,6 +237,26 @@ class DynamicsParams(Section):
         return self
 
 
+#: The thesis' candidate predictors of the PLSR models (Table 17, Ch. VIII §2.4):
+#: 2D ratios, leaf angle, heights, leaf BRF and the indices of the image, the leaves and
+#: the sunny leaves (``<trait>@<organ>``).
+THESIS_PREDICTORS = (
+    "leaf_ratio@image",
+    "plant_ratio@image",
+    "green_ratio@image",
+    "ear_ratio@image",
+    "leaf_angle_mean@leaves",
+    "height_p95@plant",
+    "height_mean@plant",
+    *(f"brf_{nm}@leaves" for nm in (490, 550, 680, 720, 800, 900)),
+    *(
+        f"{i}@{o}"
+        for i in ("ndvi", "cirededge", "ndre")
+        for o in ("image", "leaves", "sunny_leaves")
+    ),
+)
+
+
 class ModelsParams(Section):
     """``[analysis.models]``: PLSR from image traits to the references (thesis Ch. VIII §2.4)."""
 
@@ -246,8 +266,11 @@ class ModelsParams(Section):
         "LAI, dry matter, N content, %N, NNI)",
     )
     features: list[str] = field(
-        default_factory=list,
-        description="Image traits used as predictors; empty = every image trait",
+        default_factory=lambda: list(THESIS_PREDICTORS),
+        description="Image traits used as predictors (<trait>@<organ>; default: the thesis' "
+        "22 candidate predictors, Table 17: 2D ratios, leaf angle, p95 and mean height, leaf "
+        "BRF, NDVI / CIrededge / NDRE of the image, leaves and sunny leaves); those the run "
+        "did not make are named in the notes; empty = every image trait but exclude",
     )
     max_components: int = field(
         10, description="Largest number of PLSR latent components tried", ge=1
@@ -278,10 +301,12 @@ class ModelsParams(Section):
             "cloudiness_index",
             "canopy_distance",
             "plausible_height_pct",
+            "plant_mask_error",
             "ear_count",
         ],
         description="Traits never used as predictors when features is empty (shell patterns): "
-        "acquisition conditions and counts that depend on the image area, not the crop",
+        "acquisition conditions, processing quality measures and counts that depend on the "
+        "image area, not the crop",
     )
     average_by: Literal["plot", "treatment"] = field(
         "treatment",

@@ -315,17 +315,15 @@ def _write_capture_files(folder, capture_id, frame, records, step_meta, qc_rows)
 
 def _trait_rows(step: str, marker: dict, manifest_qc: list[tuple[str, str]]) -> list[dict]:
     """A succeeded step's trait rows, flagged with its qc codes (warnings and errors: an info
-    record, e.g. a trait the rig cannot make, says nothing of the values made) and the row's
-    manifest ones."""
-    flags = ";".join(
-        sorted(
-            {q["code"] for q in marker.get("qc", []) if q.get("severity") != "info"}
-            | {r for r, _ in manifest_qc}
-        )
-    )
+    record, e.g. a trait the rig cannot make, says nothing of the values made; a record
+    naming some traits flags those only) and the row's manifest ones."""
+    records = [q for q in marker.get("qc", []) if q.get("severity") != "info"]
+    manifest = {r for r, _ in manifest_qc}
     rows = []
     for t in marker.get("traits", []):
         row = dict(t)
+        mine = {q["code"] for q in records if not q.get("traits") or t["trait"] in q["traits"]}
+        flags = ";".join(sorted(mine | manifest))
         row["qc"] = ";".join(x for x in (row.get("qc", ""), flags) if x)
         row["step"] = step
         rows.append(row)

@@ -20,6 +20,9 @@ _RANGES = {
         "lower [stereo] binning",
     ),
 }
+#: The traits the leaf-angle flags concern (the heights of the same step stand).
+LEAF_ANGLE_TRAITS = ("leaf_angle_mean",)
+
 _PLAIN = {
     "leaf_angle_unavailable": "too few leaf pixels with depth for the leaf-plane fits",
     "no_plant_mask": "no plant mask: every pixel counts as plant",
@@ -40,11 +43,12 @@ def qc_record(flag: str, min_agreement: float, ground_m: float) -> Qc:
         Ground distance used (m).
     """
     code, _, value = flag.partition(":")
-    if code == "ground_distance" and value == "nominal":
+    if code == "ground_distance" and value == "nominal":  # the platform's height: heights hold
         return Qc(
             code,
             "too little soil visible for the ground estimate: ground = [stereo] "
             f"ground_fallback_distance_m ({ground_m:.3f} m)",
+            severity="info",
         )
     if code == "ground_distance":
         return Qc(
@@ -58,6 +62,7 @@ def qc_record(flag: str, min_agreement: float, ground_m: float) -> Qc:
             code,
             "too few neighbouring leaf-plane fits to tell leaf shape from stereo noise: "
             "leaf_angle_mean may be noise",
+            traits=LEAF_ANGLE_TRAITS,
         )
     if code == "leaf_angle_noise_dominated":
         return Qc(
@@ -65,7 +70,10 @@ def qc_record(flag: str, min_agreement: float, ground_m: float) -> Qc:
             f"neighbouring leaf-plane fits agree at {value} (< [stereo] "
             f"leaf_angle_min_agreement = {min_agreement:g}): leaf_angle_mean is dominated by "
             "stereo noise",
+            traits=LEAF_ANGLE_TRAITS,
         )
+    if code == "leaf_angle_unavailable":
+        return Qc(code, _PLAIN[code], traits=LEAF_ANGLE_TRAITS)
     if code in _RANGES:
         before, _, after = value.partition("->")
         what, fix = _RANGES[code]

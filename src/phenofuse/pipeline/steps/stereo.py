@@ -89,7 +89,7 @@ STEP = Step(
     sensors=(("stereo_left", "stereo_right"),),
     section="stereo",
     outputs=("<left>/depth", "<left>/height", "depth", "height"),
-    version="3",
+    version="4",
     traits=(
         "height_median",
         "height_p75",
