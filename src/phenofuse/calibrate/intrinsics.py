@@ -400,6 +400,49 @@ def view_tilts_deg(rvecs: Sequence[np.ndarray]) -> np.ndarray:
     return np.array(out)
 
 
+def plane_tilts_deg(obj: Sequence[np.ndarray], img: Sequence[np.ndarray]) -> np.ndarray:
+    """Tilt (deg) of a planar target in each view, without the intrinsics.
+
+    The plane-to-image homography's Jacobian at the target's centroid foreshortens the
+    plane by ``cos θ`` across the tilt axis: ``θ = arccos(σ₂ / σ₁)`` of its singular
+    values (``θ`` is the angle between the plane's normal and the viewing ray). Unlike the
+    tilts of the fitted poses (:func:`view_tilts_deg`) it does not depend on a focal length
+    that the views may not constrain (a facing series fitted at fx 2950 for 270 shows
+    poses tilted by tens of degrees).
+
+    Parameters
+    ----------
+    obj
+        Per view, N x 3 (or N x 1 x 3) target points (m, z = 0).
+    img
+        Per view, the N x 2 (or N x 1 x 2) image points (px).
+    """
+    out = []
+    for o, p in zip(obj, img, strict=True):
+        xy = np.asarray(o, np.float64).reshape(-1, 3)[:, :2]
+        uv = np.asarray(p, np.float64).reshape(-1, 2)
+        H, _ = cv2.findHomography(xy, uv, 0)
+        if H is None:
+            out.append(float("nan"))
+            continue
+        X, Y = xy.mean(axis=0)
+        w = H[2, 0] * X + H[2, 1] * Y + H[2, 2]
+        u = (H[0, 0] * X + H[0, 1] * Y + H[0, 2]) / w
+        v = (H[1, 0] * X + H[1, 1] * Y + H[1, 2]) / w
+        J = (
+            np.array(
+                [
+                    [H[0, 0] - u * H[2, 0], H[0, 1] - u * H[2, 1]],
+                    [H[1, 0] - v * H[2, 0], H[1, 1] - v * H[2, 1]],
+                ]
+            )
+            / w
+        )
+        s1, s2 = np.linalg.svd(J, compute_uv=False)
+        out.append(float(np.degrees(np.arccos(np.clip(s2 / s1, 0.0, 1.0)))))
+    return np.array(out)
+
+
 def check_focal_constrained(
     K: np.ndarray,
     std: np.ndarray,
@@ -426,7 +469,7 @@ def check_focal_constrained(
     std
         ``stdDeviationsIntrinsics`` of ``cv2.calibrateCameraExtended`` (fx, fy, cx, cy, ...).
     tilts_deg
-        Angle of each view's target normal to the optical axis (:func:`view_tilts_deg`).
+        Tilt of the target in each view (:func:`plane_tilts_deg`, independent of ``K``).
     camera
         Name used in the message.
     max_sd
@@ -555,7 +598,7 @@ def calibrate_intrinsics(
             rms, K, dist, rvecs, tvecs, std = alt[:6]
             errs = _per_view_errors(obj, img, rvecs, tvecs, K, dist)
     tilts = view_tilts_deg(rvecs)
-    check_focal_constrained(K, std, tilts, camera, max_focal_sd)
+    check_focal_constrained(K, std, plane_tilts_deg(obj, img), camera, max_focal_sd)
     sd = np.asarray(std, float).ravel()
     return IntrinsicsResult(
         K=K,
@@ -727,7 +770,7 @@ def calibrate_stereo(
     alone = []
     for pts, cam in ((pl, "left camera"), (pr, "right camera")):
         out = cv2.calibrateCameraExtended(obj, pts, size_l, None, None, flags=flags)
-        check_focal_constrained(out[1], out[5], view_tilts_deg(out[3]), cam, max_focal_sd)
+        check_focal_constrained(out[1], out[5], plane_tilts_deg(obj, pts), cam, max_focal_sd)
         alone.append(out)
     K1, d1, K2, d2 = alone[0][1], alone[0][2], alone[1][1], alone[1][2]
     criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-10)
