@@ -530,6 +530,7 @@ def import_folder_cmd(
 def _register_stage_commands() -> None:
     """Commands whose implementation lives with their stage."""
     from phenofuse.agronomy.cli_lai import lai
+    from phenofuse.calibrate.cli_all import calibrate_all_command
     from phenofuse.calibrate.cli_ddtm import ddtm
     from phenofuse.calibrate.cli_poses import poses
     from phenofuse.calibrate.cli_response import response
@@ -548,6 +549,7 @@ def _register_stage_commands() -> None:
     calibrate_app.command("stereo")(stereo)
     calibrate_app.command("poses")(poses)
     calibrate_app.command("white-balance")(white_balance)
+    calibrate_app.command("all")(calibrate_all_command)
     ears_app.command("simdata")(simdata)
     ears_app.command("train")(train)
 

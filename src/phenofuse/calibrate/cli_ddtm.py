@@ -26,7 +26,12 @@ writes the accepted slaves and exits 1.
 Written (``--write``, default): the models to ``--out`` (default ``ddtm.json`` beside
 ``rig.toml``; per slave also a ``quality`` table: RMS px / mm, distances used and dropped,
 warnings), the per-distance errors to ``<out stem>_errors.csv`` beside it, and the ``ddtm``
-key of ``rig.toml`` (old file kept as ``rig.toml.bak``). ``--no-write`` prints the JSON.
+key of ``rig.toml`` (old file kept as a dated backup, :func:`phenofuse.calibrate.rigfile.
+write_rig_toml`). ``--no-write`` prints the JSON.
+
+:func:`fit_index`, :func:`ddtm_payload`, :func:`write_ddtm_files` and :func:`ddtm_key` are
+the command without its printing (``phenofuse calibrate all`` chains them on a rig in
+memory).
 """
 
 from __future__ import annotations
@@ -386,19 +391,11 @@ def ddtm(
     try:
         rig_cfg = RigConfig.load(rig)
         params = DdtmParams(alpha=alpha, min_distances=min_distances)
-        shots = disk_shots(index, rig_cfg, DiskTarget())
+        results = fit_index(index, rig_cfg, params)
     except (OSError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from exc
     master = rig_cfg.master
-    if master not in shots:
-        typer.echo(
-            f"error: {index}: no image of the master camera {master!r} (cameras listed: "
-            f"{', '.join(sorted(shots)) or 'none of rig.toml'})",
-            err=True,
-        )
-        raise typer.Exit(2)
-    results = [fit_slave(cam, shots, rig_cfg, params) for cam in sorted(shots) if cam != master]
     for r in results:
         _print_slave(r, master, params)
     accepted = [r for r in results if r.fit is not None and not r.refused]
@@ -413,28 +410,83 @@ def ddtm(
             err=True,
         )
         raise typer.Exit(2)
-    models = {r.camera: {**r.fit.model.to_dict(), "quality": r.quality()} for r in accepted}
     target = out or rig.parent / "ddtm.json"
-    payload = {"master": master, "regressor": params.regressor, "slaves": models}
+    payload = ddtm_payload(results, master, params)
     if write:
-        write_json(target, payload)
-        errors = target.with_name(f"{target.stem}_errors.csv")
-        write_text(errors, _errors_csv(results))
+        errors = write_ddtm_files(target, payload, results)
         data = load_rig_toml(rig)
-        data["ddtm"] = (
-            str(target.relative_to(rig.parent))
-            if target.is_relative_to(rig.parent)
-            else str(target)
-        )
-        write_rig_toml(rig, data)
+        data["ddtm"] = ddtm_key(target, rig)
+        backup = write_rig_toml(rig, data)
         typer.echo(
-            f"wrote {target} and {errors.name}; {rig} now points to it (backup {rig.name}.bak)"
+            f"wrote {target} and {errors.name}; {rig} now points to it (backup "
+            f"{backup.name if backup else 'none'})"
         )
     else:
         print(json.dumps(payload, indent=2))
         typer.echo(f"dry run: {target} and {rig} not changed")
     if refused:
         raise typer.Exit(1)
+
+
+def fit_index(index: Path, rig: RigConfig, params: DdtmParams) -> list[SlaveResult]:
+    """The DDTM of every slave listed in an index, with the refusal rules.
+
+    Parameters
+    ----------
+    index
+        CSV ``camera, distance_m, path[, set]`` (:func:`read_index`).
+    rig
+        The rig (intrinsics and poses: the mm errors and the geometric comparison).
+    params
+        Fit parameters.
+
+    Returns
+    -------
+    list of SlaveResult
+        One per slave camera listed, sorted by name; a refused one has ``refused`` set.
+
+    Raises
+    ------
+    ValueError
+        The index is unreadable or malformed, or lists no image of the master.
+    """
+    shots = disk_shots(index, rig, DiskTarget())
+    master = rig.master
+    if master not in shots:
+        raise ValueError(
+            f"{index}: no image of the master camera {master!r} (cameras listed: "
+            f"{', '.join(sorted(shots)) or 'none of rig.toml'})"
+        )
+    return [fit_slave(cam, shots, rig, params) for cam in sorted(shots) if cam != master]
+
+
+def ddtm_payload(results: list[SlaveResult], master: str, params: DdtmParams) -> dict:
+    """The ``ddtm.json`` content of the accepted slaves (model and ``quality`` each)."""
+    models = {
+        r.camera: {**r.fit.model.to_dict(), "quality": r.quality()}
+        for r in results
+        if r.fit is not None and not r.refused
+    }
+    return {"master": master, "regressor": params.regressor, "slaves": models}
+
+
+def write_ddtm_files(target: Path, payload: dict, results: list[SlaveResult]) -> Path:
+    """Write ``ddtm.json`` (``target``) and ``<stem>_errors.csv`` beside it; returns the
+    latter."""
+    write_json(target, payload)
+    errors = target.with_name(f"{target.stem}_errors.csv")
+    write_text(errors, _errors_csv(results))
+    return errors
+
+
+def ddtm_key(target: Path, rig_path: Path) -> str:
+    """rig.toml's ``ddtm`` value for the file ``target``: relative to the rig's folder when
+    inside it."""
+    return (
+        str(target.relative_to(rig_path.parent))
+        if target.is_relative_to(rig_path.parent)
+        else str(target)
+    )
 
 
 def load_ddtm(rig: RigConfig) -> dict:

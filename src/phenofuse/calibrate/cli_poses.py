@@ -19,9 +19,10 @@ Two inputs:
 The intrinsics (``fx``, ``fy``, ``cx``, ``cy``, ``distortion``) are read from ``rig.toml``:
 calibrate them first (``phenofuse calibrate intrinsics``). Only ``position_mm`` and
 ``rotation_deg`` of the calibrated slaves change; the file is written atomically after a
-copy to ``rig.toml.bak`` (:func:`phenofuse.calibrate.rigfile.write_rig_toml`). A slave whose
+copy to a dated backup (:func:`phenofuse.calibrate.rigfile.write_rig_toml`). A slave whose
 fit is refused stops the command (exit 2, nothing written) unless ``--keep-going``, which
-writes the others and exits 1.
+writes the others and exits 1. :func:`poses_rig` is :func:`poses_files` on a rig already in
+memory, without writing (``phenofuse calibrate all``).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ __all__ = [
     "poses",
     "poses_files",
     "poses_from_captures",
+    "poses_rig",
 ]
 
 
@@ -204,6 +206,21 @@ def _finish(
     run: PoseRun, rig: dict, rig_path: Path, mtable: dict, keep_going: bool, write: bool
 ) -> PoseRun:
     """Fill the new poses into the rig dict and write it (unless refused / dry run)."""
+    return _write(_fill(run, rig, mtable), rig_path, keep_going, write)
+
+
+def _write(run: PoseRun, rig_path: Path, keep_going: bool, write: bool) -> PoseRun:
+    """Write ``run.rig`` unless a slave was refused (and not ``keep_going``) or dry run."""
+    if run.refused and not keep_going:
+        return run
+    if write and run.results:
+        run.backup = write_rig_toml(rig_path, run.rig)
+        run.written = True
+    return run
+
+
+def _fill(run: PoseRun, rig: dict, mtable: dict) -> PoseRun:
+    """Fill the new poses into a copy of the rig dict (``run.rig``); nothing is written."""
     if not run.results and not run.refused:
         raise CalibrationError(
             "no_slave_images",
@@ -221,11 +238,6 @@ def _finish(
         run.fields[name] = f
         cams[name] = {**cams[name], **f}
     run.rig = {**rig, "cameras": cams}
-    if run.refused and not keep_going:
-        return run
-    if write and run.results:
-        run.backup = write_rig_toml(rig_path, run.rig)
-        run.written = True
     return run
 
 
@@ -234,7 +246,13 @@ def _rig_and_cameras(
 ) -> tuple[dict, str, dict, list[str]]:
     """rig.toml, the master's name and table, and the slaves to calibrate (each named camera
     checked to exist in rig.toml)."""
-    rig = load_rig_toml(rig_path)
+    return _cameras_of(load_rig_toml(rig_path), rig_path, master, cameras)
+
+
+def _cameras_of(
+    rig: dict, rig_path: Path, master: str | None, cameras: Sequence[str] | None
+) -> tuple[dict, str, dict, list[str]]:
+    """:func:`_rig_and_cameras` of a rig already in memory."""
     mname = master or rig.get("master", "ms800")
     mtable = camera_table(rig, mname, rig_path)
     for c in cameras or []:
@@ -285,7 +303,44 @@ def poses_files(
         ``size_mismatch``, ``no_master_images``, ``unreadable``, ``blank_image``.
     """
     rig_path = Path(rig_path)
-    rig, mname, mtable, wanted = _rig_and_cameras(rig_path, master, cameras)
+    run = poses_rig(
+        load_rig_toml(rig_path), rig_path, images, target, rows, cols, square_mm, master,
+        cameras, params,
+    )  # fmt: skip
+    return _write(run, rig_path, keep_going, write)
+
+
+def poses_rig(
+    rig: dict,
+    rig_path: str | Path,
+    images: Sequence[str | Path],
+    target: Literal["chessboard", "disks"] = "chessboard",
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+    master: str | None = None,
+    cameras: Sequence[str] | None = None,
+    params: PoseFitParams | None = None,
+) -> PoseRun:
+    """:func:`poses_files` on a rig already in memory; nothing is written.
+
+    Parameters
+    ----------
+    rig
+        The ``rig.toml`` content (intrinsics read from it; not modified: ``run.rig`` is a
+        new dict with the accepted slaves' poses).
+    rig_path
+        The rig file's path, for the messages.
+    images, target, rows, cols, square_mm, master, cameras, params
+        As :func:`poses_files`.
+
+    Returns
+    -------
+    PoseRun
+        ``written`` False; ``refused`` names the slaves whose fit was refused.
+    """
+    rig_path = Path(rig_path)
+    rig, mname, mtable, wanted = _cameras_of(rig, rig_path, master, cameras)
     views = collect_views(images, [mname, *wanted])
     if mname not in views:
         raise CalibrationError(
@@ -322,7 +377,7 @@ def poses_files(
             )
         except CalibrationError as exc:
             run.refused[name] = str(exc)
-    return _finish(run, rig, rig_path, mtable, keep_going, write)
+    return _fill(run, rig, mtable)
 
 
 # ------------------------------------------------------------------------------ captures

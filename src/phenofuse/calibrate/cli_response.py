@@ -25,8 +25,8 @@ a whole (share of pixels at the bit depth's full scale / near 0, with the fix), 
 panel, and the target samples saturated per target. A camera that cannot be fitted (e.g.
 every image saturated) is named with the reason; nothing is written (exit 2) unless
 ``--keep-going`` (the others written, exit 1). With ``--write`` (default) the coefficients
-and model are written into ``rig.toml`` (every other key kept; the previous file saved as
-``rig.toml.bak``; atomic replace), ``--dry-run`` only prints. ``--plot`` saves the fits
+and model are written into ``rig.toml`` (every other key kept; the previous file saved as a
+dated backup; atomic replace), ``--dry-run`` only prints. ``--plot`` saves the fits
 (samples, curve, R² per camera). docs/calibration.md: protocol and a worked example.
 
 Note: the coefficients are relative to the ILS calibration. A recorded spectrum that is
@@ -59,7 +59,14 @@ from phenofuse.calibrate.rigfile import write_rig_toml
 from phenofuse.config import PanelConfig, RigConfig
 from phenofuse.io.spectra import Spectrum, SpectrumError, read_filter_curve, read_ils_spectrum
 
-__all__ = ["ImageRecord", "list_images", "response", "update_rig_toml"]
+__all__ = [
+    "ImageRecord",
+    "fit_responses",
+    "list_images",
+    "response",
+    "response_fields",
+    "update_rig_toml",
+]
 
 console = Console(stderr=True, soft_wrap=True)
 
@@ -213,7 +220,8 @@ def update_rig_toml(
 ) -> Path:
     """Write the fitted coefficients into rig.toml, keeping every other key.
 
-    The previous file is copied to ``rig.toml.bak``; the new text is validated as a
+    The previous file is kept as a dated backup
+    (:func:`phenofuse.calibrate.rigfile.write_rig_toml`); the new text is validated as a
     :class:`~phenofuse.config.RigConfig` and replaces the file atomically.
 
     Returns
@@ -222,11 +230,112 @@ def update_rig_toml(
         The backup file.
     """
     data = tomllib.loads(rig_path.read_text(encoding="utf-8"))
+    return write_rig_toml(rig_path, response_fields(data, fits, model))
+
+
+def response_fields(
+    rig: dict, fits: dict[str, ResponseFit], model: Literal["linear", "polynomial"]
+) -> dict:
+    """A copy of the ``rig.toml`` content with each fitted camera's ``response_model`` and
+    ``response_coefficients`` (DN per (J m-2)^k) set."""
+    cams = dict(rig["cameras"])
     for name, fit in fits.items():
-        cam = data["cameras"][name]
-        cam["response_model"] = model
-        cam["response_coefficients"] = [float(c) for c in fit.curve.coefficients]
-    return write_rig_toml(rig_path, data)
+        cams[name] = {
+            **cams[name],
+            "response_model": model,
+            "response_coefficients": [float(c) for c in fit.curve.coefficients],
+        }
+    return {**rig, "cameras": cams}
+
+
+def fit_responses(
+    images: str,
+    panel: PanelConfig,
+    rig: RigConfig,
+    rig_path: Path,
+    ils: str | None = None,
+    params: ResponseFitParams | None = None,
+) -> tuple[dict[str, ResponseFit], dict[str, str], dict[str, list[ImageRecord]]]:
+    """Fit the response curve of every multispectral camera with panel images.
+
+    Parameters
+    ----------
+    images
+        ``--images``: a CSV, a captures.csv, a folder or a glob (:func:`list_images`).
+    panel
+        The reflectance panel.
+    rig
+        The rig (the cameras' band, bandwidth, full scale and filter curve).
+    rig_path
+        The rig file (its ``filter_curve`` files are relative to its folder; named in the
+        messages).
+    ils
+        ``--ils`` (one spectrum for every image, or a folder / glob by capture id).
+    params
+        Fit parameters (default: linear).
+
+    Returns
+    -------
+    fits : dict
+        Camera -> :class:`~phenofuse.calibrate.response.ResponseFit`, by band.
+    failed : dict
+        Camera -> why it could not be fitted.
+    by_camera : dict
+        Camera -> its panel images.
+
+    Raises
+    ------
+    OSError, ValueError
+        An unreadable listing, image or spectrum, or no image of a multispectral camera.
+    """
+    params = params or ResponseFitParams()
+    records = list_images(images, list(rig.cameras))
+    common_ils, ils_files = _ils_lookup(ils)
+    by_camera: dict[str, list[ImageRecord]] = {}
+    for rec in records:
+        cam = rig.cameras.get(rec.camera)
+        if cam is not None and cam.kind == "mono" and cam.band_nm is not None:
+            by_camera.setdefault(rec.camera, []).append(rec)
+    if not by_camera:
+        raise ValueError(f"{images}: no image of a multispectral camera of {rig_path}")
+    spectra: dict[Path, Spectrum] = {}
+
+    def spectrum_of(rec: ImageRecord) -> Spectrum:
+        path = rec.ils or ils_files.get(rec.capture_id)
+        if path is None:
+            if common_ils is None:
+                raise ValueError(f"{rec.path}: no ILS spectrum (give --ils or an ils column)")
+            return common_ils
+        if path not in spectra:
+            spectra[path] = read_ils_spectrum(path)
+        return spectra[path]
+
+    fits: dict[str, ResponseFit] = {}
+    failed: dict[str, str] = {}
+    for name in sorted(by_camera, key=lambda n: rig.cameras[n].band_nm or 0):
+        cam = rig.cameras[name]
+        try:
+            shots = [
+                PanelShot(tifffile.imread(r.path), r.exposure_s, spectrum_of(r), r.path.name)
+                for r in by_camera[name]
+            ]
+            filt = (
+                read_filter_curve(cam.filter_curve, rig_path.parent) if cam.filter_curve else None
+            )
+            fits[name] = calibrate_camera(
+                shots,
+                panel,
+                float(cam.band_nm),
+                float(cam.bandwidth_nm),
+                float(cam.max_dn),
+                params,
+                filt,
+            )
+        except (OSError, SpectrumError):
+            raise
+        except ValueError as exc:
+            failed[name] = str(exc)
+    return fits, failed, by_camera
 
 
 def _fail(message: str) -> typer.Exit:
@@ -281,53 +390,13 @@ def response(
     try:
         rig_cfg = RigConfig.load(rig)
         panel_cfg = PanelConfig.load(panel)
-        records = list_images(images, list(rig_cfg.cameras))
-        common_ils, ils_files = _ils_lookup(ils)
     except (OSError, ValueError) as exc:
         raise _fail(str(exc)) from exc
     params = ResponseFitParams(model=model, degree=degree)  # type: ignore[arg-type]
-    by_camera: dict[str, list[ImageRecord]] = {}
-    for rec in records:
-        cam = rig_cfg.cameras.get(rec.camera)
-        if cam is not None and cam.kind == "mono" and cam.band_nm is not None:
-            by_camera.setdefault(rec.camera, []).append(rec)
-    if not by_camera:
-        raise _fail(f"{images}: no image of a multispectral camera of {rig}")
-    spectra: dict[Path, Spectrum] = {}
-
-    def spectrum_of(rec: ImageRecord) -> Spectrum:
-        path = rec.ils or ils_files.get(rec.capture_id)
-        if path is None:
-            if common_ils is None:
-                raise ValueError(f"{rec.path}: no ILS spectrum (give --ils or an ils column)")
-            return common_ils
-        if path not in spectra:
-            spectra[path] = read_ils_spectrum(path)
-        return spectra[path]
-
-    fits: dict[str, ResponseFit] = {}
-    failed: dict[str, str] = {}
-    for name in sorted(by_camera, key=lambda n: rig_cfg.cameras[n].band_nm or 0):
-        cam = rig_cfg.cameras[name]
-        try:
-            shots = [
-                PanelShot(tifffile.imread(r.path), r.exposure_s, spectrum_of(r), r.path.name)
-                for r in by_camera[name]
-            ]
-            filt = read_filter_curve(cam.filter_curve, rig.parent) if cam.filter_curve else None
-            fits[name] = calibrate_camera(
-                shots,
-                panel_cfg,
-                float(cam.band_nm),
-                float(cam.bandwidth_nm),
-                float(cam.max_dn),
-                params,
-                filt,
-            )
-        except (OSError, SpectrumError) as exc:
-            raise _fail(str(exc)) from exc
-        except ValueError as exc:
-            failed[name] = str(exc)
+    try:
+        fits, failed, by_camera = fit_responses(images, panel_cfg, rig_cfg, rig, ils, params)
+    except (OSError, ValueError) as exc:
+        raise _fail(str(exc)) from exc
     for name, why in failed.items():
         console.print(f"{name}: no fit: {why}", markup=False, highlight=False)
     if not fits:

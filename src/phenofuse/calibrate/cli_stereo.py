@@ -14,8 +14,8 @@ dropped), and write the result into ``rig.toml``:
   calibrated left -> right pose).
 
 Every other key of the file is kept (comments are not: the file is re-serialised). The file
-is written atomically with ``tomli_w`` after the old one is copied to ``rig.toml.bak``;
-``--dry-run`` prints without writing.
+is written atomically with ``tomli_w`` after the old one is copied to a dated backup
+(:func:`phenofuse.calibrate.rigfile.write_rig_toml`); ``--dry-run`` prints without writing.
 
 Image naming: a folder or glob may hold the images of several cameras, as the simulator's
 ``--preset calibration`` writes them (``calibration/chessboard/rgb_view_03_rgb_left.tif``);
@@ -23,8 +23,10 @@ images whose stem ends with ``_<camera>`` are then kept. Stereo pairs are matche
 stem with the camera name removed (``rgb_view_03``).
 
 The ``*_files`` functions are the pure-ish entry points (read files, calibrate, return
-results; they write only when asked); the Typer commands print and set the exit status
-(2 on bad input, with the error's ``reason``).
+results; they write only when asked); :func:`intrinsics_rig` and :func:`stereo_rig` do the
+same on a rig already in memory and never write (``phenofuse calibrate all`` chains them);
+the Typer commands print and set the exit status (2 on bad input, with the error's
+``reason``).
 """
 
 from __future__ import annotations
@@ -318,7 +320,43 @@ def intrinsics_files(
         (the views cannot give the focal length: the fix named).
     """
     rig_path = Path(rig_path)
-    rig = load_rig_toml(rig_path)
+    run = intrinsics_rig(
+        load_rig_toml(rig_path), rig_path, images, camera, target, rows, cols, square_mm, polarity
+    )
+    if write:
+        run.backup = write_rig_toml(rig_path, run.rig)
+        run.written = True
+    return run
+
+
+def intrinsics_rig(
+    rig: dict,
+    rig_path: str | Path,
+    images: Sequence[str | Path],
+    camera: str,
+    target: Literal["chessboard", "disks"] = "chessboard",
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+    polarity: Literal["auto", "dark", "bright"] = "auto",
+) -> CalibrationRun:
+    """:func:`intrinsics_files` on a rig already in memory; nothing is written.
+
+    Parameters
+    ----------
+    rig
+        The ``rig.toml`` content (not modified: the run's ``rig`` is a new dict).
+    rig_path
+        The rig file's path, for the messages.
+    images, camera, target, rows, cols, square_mm, polarity
+        As :func:`intrinsics_files`.
+
+    Returns
+    -------
+    CalibrationRun
+        ``written`` False.
+    """
+    rig_path = Path(rig_path)
     table = camera_table(rig, camera, rig_path)
     files = resolve_images(images, camera)
     arrays = [read_target_image(f) for f in files]
@@ -354,9 +392,6 @@ def intrinsics_files(
     note = orientation_note(res, tgt)
     if note:
         run.notes.append(note)
-    if write:
-        run.backup = write_rig_toml(rig_path, new)
-        run.written = True
     return run
 
 
@@ -398,7 +433,53 @@ def stereo_files(
         and ``baseline_mismatch``.
     """
     rig_path = Path(rig_path)
-    rig = load_rig_toml(rig_path)
+    run = stereo_rig(
+        load_rig_toml(rig_path),
+        rig_path,
+        left,
+        right,
+        rows,
+        cols,
+        square_mm,
+        left_camera,
+        right_camera,
+        force,
+    )
+    if write:
+        run.backup = write_rig_toml(rig_path, run.rig)
+        run.written = True
+    return run
+
+
+def stereo_rig(
+    rig: dict,
+    rig_path: str | Path,
+    left: Sequence[str | Path],
+    right: Sequence[str | Path],
+    rows: int | None = None,
+    cols: int | None = None,
+    square_mm: float | None = None,
+    left_camera: str | None = None,
+    right_camera: str | None = None,
+    force: bool = False,
+) -> CalibrationRun:
+    """:func:`stereo_files` on a rig already in memory; nothing is written.
+
+    Parameters
+    ----------
+    rig
+        The ``rig.toml`` content (not modified: the run's ``rig`` is a new dict).
+    rig_path
+        The rig file's path, for the messages.
+    left, right, rows, cols, square_mm, left_camera, right_camera, force
+        As :func:`stereo_files`.
+
+    Returns
+    -------
+    CalibrationRun
+        ``written`` False.
+    """
+    rig_path = Path(rig_path)
     st = rig.get("stereo", {}) or {}
     ln = left_camera or st.get("left", "rgb_left")
     rn = right_camera or st.get("right", "rgb_right")
@@ -446,9 +527,6 @@ def stereo_files(
     for note in (base_note, orientation_note(res.left, board)):
         if note:
             run.notes.append(note)
-    if write:
-        run.backup = write_rig_toml(rig_path, new)
-        run.written = True
     return run
 
 

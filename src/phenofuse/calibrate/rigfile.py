@@ -1,9 +1,12 @@
 """Reading and writing ``rig.toml`` for the calibration commands, and reading their images.
 
-Every calibration command (intrinsics, stereo, response, white balance) writes its result
-into the rig file the same way: validated as a :class:`~phenofuse.config.RigConfig`, the
-old file copied to ``rig.toml.bak``, the new one written atomically with ``tomli_w``
-(comments are not kept: the file is re-serialised).
+Every calibration command (intrinsics, stereo, poses, DDTM, response, white balance, all)
+writes its result into the rig file the same way: validated as a
+:class:`~phenofuse.config.RigConfig`, the old file copied to a dated backup
+``rig.toml.<YYYY-MM-DDTHHMMSS>.bak`` (the time it was replaced; an older backup is never
+overwritten, so every previous version is kept) and to ``rig.toml.bak`` (the latest previous
+version, as before), the new one written atomically with ``tomli_w`` (comments are not
+kept: the file is re-serialised).
 """
 
 from __future__ import annotations
@@ -12,13 +15,23 @@ import os
 import shutil
 import tempfile
 import tomllib
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
 from phenofuse.calibrate.intrinsics import CalibrationError
 
-__all__ = ["camera_table", "load_rig_toml", "read_target_image", "write_rig_toml"]
+__all__ = [
+    "camera_table",
+    "dated_backup_path",
+    "load_rig_toml",
+    "read_target_image",
+    "write_rig_toml",
+]
+
+#: Time stamp of a dated backup (local time, no colons: valid on every file system).
+BACKUP_STAMP = "%Y-%m-%dT%H%M%S"
 
 
 def read_target_image(path: Path) -> np.ndarray:
@@ -68,11 +81,32 @@ def camera_table(rig: dict, name: str, path: Path) -> dict:
     return cams[name]
 
 
-def write_rig_toml(path: Path, rig: dict) -> Path | None:
-    """Write ``rig`` to ``path`` atomically with ``tomli_w``; the old file is copied to
-    ``<path>.bak`` first. Returns the backup path (None when there was no old file).
+def dated_backup_path(path: Path, when: datetime | None = None) -> Path:
+    """A backup name for ``path`` that no file has yet: ``<name>.<YYYY-MM-DDTHHMMSS>.bak``
+    (local time ``when``, default now), ``<name>.<stamp>-2.bak``, ``-3`` ... when a backup
+    of the same second exists."""
+    path = Path(path)
+    stamp = (when or datetime.now()).strftime(BACKUP_STAMP)
+    candidate = path.with_name(f"{path.name}.{stamp}.bak")
+    k = 2
+    while candidate.exists():
+        candidate = path.with_name(f"{path.name}.{stamp}-{k}.bak")
+        k += 1
+    return candidate
 
-    The result is validated as a :class:`~phenofuse.config.RigConfig` before writing.
+
+def write_rig_toml(path: Path, rig: dict) -> Path | None:
+    """Write ``rig`` to ``path`` atomically with ``tomli_w``, keeping the old file.
+
+    The old file is copied to a new dated backup (:func:`dated_backup_path`:
+    ``rig.toml.2026-12-17T221530.bak``; earlier backups are never overwritten) and to
+    ``<path>.bak`` (the latest previous version). The result is validated as a
+    :class:`~phenofuse.config.RigConfig` before anything is written.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The dated backup (None when there was no old file).
     """
     import tomli_w
 
@@ -82,8 +116,9 @@ def write_rig_toml(path: Path, rig: dict) -> Path | None:
     path = Path(path)
     backup = None
     if path.exists():
-        backup = path.with_name(path.name + ".bak")
+        backup = dated_backup_path(path)
         shutil.copy2(path, backup)
+        shutil.copy2(path, path.with_name(path.name + ".bak"))
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:

@@ -10,7 +10,7 @@ The command reads the card images (TIFF or any format OpenCV reads) and, in each
 card (:func:`find_grey_card`: the largest region that is flat, uniform, compact, neither
 saturated nor black) or reads ``--roi``; it takes the median of each channel over the card's
 usable pixels, combines the images by their median and writes ``channel_gains`` into
-``[cameras.NAME]`` of ``rig.toml`` (atomically, the old file kept as ``rig.toml.bak``);
+``[cameras.NAME]`` of ``rig.toml`` (atomically, the old file kept as a dated backup);
 ``--dry-run`` prints without writing. An image where no card is found is refused, with
 the fix (``--roi X0,Y0,X1,Y1``): averaging the whole image, or its centre, gives the soil's
 colour (the issue: 0.957 / 0.674 for the card's 0.837 / 0.835).
@@ -305,6 +305,39 @@ def white_balance_files(
     """
     rig_path = Path(rig_path)
     rig = load_rig_toml(rig_path)
+    gains, per_image = white_balance_rig(rig, rig_path, images, camera, roi)
+    if write:
+        table = camera_table(rig, camera, rig_path)
+        table["channel_gains"] = list(gains)
+        write_rig_toml(rig_path, rig)
+    return gains, per_image
+
+
+def white_balance_rig(
+    rig: dict,
+    rig_path: str | Path,
+    images: Sequence[str | Path],
+    camera: str,
+    roi: tuple[int, int, int, int] | None = None,
+) -> tuple[tuple[float, float, float], dict[str, tuple[tuple[float, float, float], tuple, int]]]:
+    """:func:`white_balance_files` on a rig already in memory; nothing is written and
+    ``rig`` is not modified (set ``channel_gains`` to the returned gains).
+
+    Parameters
+    ----------
+    rig
+        The ``rig.toml`` content.
+    rig_path
+        The rig file's path, for the messages.
+    images, camera, roi
+        As :func:`white_balance_files`.
+
+    Returns
+    -------
+    gains, per_image
+        As :func:`white_balance_files`.
+    """
+    rig_path = Path(rig_path)
     table = camera_table(rig, camera, rig_path)
     if table.get("kind") != "rgb":
         raise CalibrationError(
@@ -320,9 +353,6 @@ def white_balance_files(
             raise CalibrationError(exc.reason, f"{f}: {exc.message}") from exc
     all_gains = [m[0] for m in per_image.values()]
     gains = tuple(round(float(v), 4) for v in np.median(all_gains, axis=0))
-    if write:
-        table["channel_gains"] = list(gains)
-        write_rig_toml(rig_path, rig)
     return gains, per_image  # type: ignore[return-value]
 
 
