@@ -141,6 +141,22 @@ class CameraConfig(Section):
         min_length=3,
         max_length=3,
     )
+    position_sd_mm: list[float] | None = field(
+        None,
+        description="Standard deviation of position_mm (x, y, z) from the pose calibration "
+        "(written by phenofuse calibrate poses / all; information, not used by the pipeline)",
+        unit="mm",
+        min_length=3,
+        max_length=3,
+    )
+    rotation_sd_deg: list[float] | None = field(
+        None,
+        description="Standard deviation of rotation_deg (about x, y, z) from the pose "
+        "calibration (written by phenofuse calibrate poses / all; information)",
+        unit="deg",
+        min_length=3,
+        max_length=3,
+    )
     response_model: Literal["linear", "polynomial"] = field(
         "linear", description="Camera response DN = sum(c_k * Hlens^k, k = 1..n)"
     )

@@ -170,6 +170,11 @@ def test_poses_and_baseline_against_truth(calibrated, preset):
         assert abs(d[2]) <= 3.0, (name, d)  # along it
         R = rotation_matrix(got["rotation_deg"]) @ rotation_matrix(true["rotation_deg"]).T
         assert rotation_angle_deg(R) <= 0.2, (name, got["rotation_deg"], true["rotation_deg"])
+    # the fits' standard deviations travel with the poses (the right camera is placed from
+    # the stereo pair: its disk fit's are not its pose's)
+    assert 0 < max(cams["ms490"]["position_sd_mm"]) < 1.0
+    assert 0 < max(cams["thermal"]["rotation_sd_deg"]) < 0.1
+    assert "position_sd_mm" not in cams["rgb_right"]
     base = np.linalg.norm(
         np.subtract(cams["rgb_right"]["position_mm"], cams["rgb_left"]["position_mm"])
     )

@@ -139,13 +139,11 @@ def test_disk_target_recovers_every_slave_pose(calib_set, tmp_path):
         # of mm / tenths of a degree.
         assert pos < 1.0, (name, pos)
         assert rot < 0.1, (name, rot)
-        # only the pose keys change
-        rest = {k: v for k, v in cam.items() if k not in ("position_mm", "rotation_deg")}
-        assert rest == {
-            k: v
-            for k, v in truth["cameras"][name].items()
-            if k not in ("position_mm", "rotation_deg")
-        }
+        # only the pose keys change, their standard deviations written beside them
+        pose_keys = ("position_mm", "rotation_deg", "position_sd_mm", "rotation_sd_deg")
+        rest = {k: v for k, v in cam.items() if k not in pose_keys}
+        assert rest == {k: v for k, v in truth["cameras"][name].items() if k not in pose_keys}
+        assert max(cam["position_sd_mm"]) < 1.0 and max(cam["rotation_sd_deg"]) < 0.1
     assert after["cameras"]["ms800"] == tomllib.loads(before)["cameras"]["ms800"]
 
 

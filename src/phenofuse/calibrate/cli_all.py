@@ -39,6 +39,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -397,7 +398,8 @@ def _stereo_right_from_left(rig: dict, stereo_step: Step, poses_run: PoseRun) ->
             rotation_matrix(own["rotation_deg"]) @ rotation_matrix(new["rotation_deg"]).T
         )
         note += f"; its own disk fit is {moved:.2f} mm and {turned:.3f} deg from it"
-    cams = {**rig["cameras"], rn: {**rt, **new}}
+    placed = {k: v for k, v in rt.items() if k not in ("position_sd_mm", "rotation_sd_deg")}
+    cams = {**rig["cameras"], rn: {**placed, **new}}  # the disk fit's sd is not this pose's
     return {**rig, "cameras": cams}, note
 
 
@@ -601,38 +603,16 @@ def calibrate_all(
 
     # the plan: (step, callable(rig) -> rig)
     plan: list[tuple[Step, Callable[[dict], dict] | None]] = []
-    for cam in in_rig_order(by_set["chessboard_ms"]):
-        rows = by_set["chessboard_ms"][by_set["chessboard_ms"]["camera"] == cam]
-        s = Step(
-            f"intrinsics {cam}",
-            "intrinsics",
-            _images(rows, "chessboard_ms"),
-            subjects=[cam],
-        )
-        plan.append(
-            (
-                s,
-                lambda r, rows=rows, cam=cam, s=s: _run_intrinsics(
-                    r, rig_path, rows, cam, "intrinsics", ms_square_mm, s
-                ),
-            )
-        )
-    for cam in in_rig_order(by_set["disks_tilted"]):
-        rows = by_set["disks_tilted"][by_set["disks_tilted"]["camera"] == cam]
-        s = Step(
-            f"thermal intrinsics {cam}",
-            "thermal",
-            _images(rows, "disks_tilted"),
-            subjects=[cam],
-        )
-        plan.append(
-            (
-                s,
-                lambda r, rows=rows, cam=cam, s=s: _run_intrinsics(
-                    r, rig_path, rows, cam, "thermal", None, s
-                ),
-            )
-        )
+    for set_name, title, kind, square in (
+        ("chessboard_ms", "intrinsics", "intrinsics", ms_square_mm),
+        ("disks_tilted", "thermal intrinsics", "thermal", None),
+    ):
+        for cam in in_rig_order(by_set[set_name]):
+            rows = by_set[set_name][by_set[set_name]["camera"] == cam]
+            s = Step(f"{title} {cam}", kind, _images(rows, set_name), subjects=[cam])
+            call = partial(_run_intrinsics, rig_path=rig_path, rows=rows, camera=cam,
+                           kind=kind, square_mm=square, step=s)  # fmt: skip
+            plan.append((s, call))
     pair = before.get("stereo", {}) or {}
     stereo = Step(
         "stereo",

@@ -231,6 +231,8 @@ def _fill(run: PoseRun, rig: dict, mtable: dict) -> PoseRun:
     mrot = mtable.get("rotation_deg", [0.0, 0.0, 0.0])
     for name, res in run.results.items():
         f = res.rig_fields(mpos, mrot)
+        f["position_sd_mm"] = [round(float(v), 4) for v in res.sigma_position_mm]
+        f["rotation_sd_deg"] = [round(float(v), 5) for v in res.sigma_rotation_deg]
         run.previous[name] = {
             "position_mm": list(cams[name].get("position_mm", [0.0, 0.0, 0.0])),
             "rotation_deg": list(cams[name].get("rotation_deg", [0.0, 0.0, 0.0])),
