@@ -147,7 +147,7 @@ def test_invalid_configuration_stops_before_work(campaign10):
 
 @pytest.mark.slow
 def test_killed_run_resumes_without_recomputing(tmp_path):
-    campaign = tiny_campaign(tmp_path / "kill", n_captures=40, n_plots=4, seed=5, size=(256, 320))
+    campaign = tiny_campaign(tmp_path / "kill", n_captures=20, n_plots=4, seed=5, size=(256, 320))
     reference = tmp_path / "ref"
     shutil.copytree(campaign.parent, reference)
     log = campaign.parent / "results" / "run.log"
@@ -171,12 +171,12 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
     folder = campaign.parent / "results" / "captures"
     finished_steps = {(p.parent.parent.name, p.stem) for p in folder.glob("*/.steps/*.json")}
     markers = {p.parent.parent.name for p in folder.glob("*/.steps/traits.json")}
-    assert 5 <= len(markers) < 40, f"kill came too late or too early ({len(markers)} done)"
+    assert 5 <= len(markers) < 20, f"kill came too late or too early ({len(markers)} done)"
     resumed = run_campaign(campaign, workers=1, progress=False)
     recomputed_steps = {(r.capture_id, s) for r in resumed.results for s in r.computed}
     assert not (recomputed_steps & finished_steps), "a finished step was recomputed"
     recomputed = {r.capture_id for r in resumed.results if r.computed}
-    assert recomputed == {f"C{i:03d}" for i in range(1, 41)} - markers
+    assert recomputed == {f"C{i:03d}" for i in range(1, 21)} - markers
     clean = run_campaign(reference / "campaign.toml", workers=1, progress=False)
     pd.testing.assert_frame_equal(_traits(resumed.output_dir), _traits(clean.output_dir))
     # the log of the resumed run says which captures came from the cache

@@ -84,30 +84,20 @@ def test_fast_close_to_ddtm_at_canopy_distance(sim):
     assert np.mean(list(fast.values())) < 1.15 * np.mean(list(ddtm.values())), (fast, ddtm)
 
 
-def _old_corner_shift_px(H, H_ddtm, slave_wh) -> float:
-    """The former rule's measure: largest master-px move of a slave corner against DDTM."""
-    from phenofuse.register.qa import _footprint
-
-    return float(
-        np.max(np.linalg.norm(_footprint(H, slave_wh) - _footprint(H_ddtm, slave_wh), axis=1))
-    )
-
-
 @pytest.mark.parametrize(
     ("bbch", "cloudiness", "seed", "slave", "method", "reason"),
     [
-        # thermal DFT locks on a wrong phase peak: measured 52 mm deviation (15 thermal px:
-        # inside the former 60-px corner tolerance), control-point error 49 mm. The parallax
-        # rule alone passes it (tolerance 61 mm: 82-mm baseline, soil to ear depths), but no
-        # plane in the depth range explains it: 28 mm off the nearest plane's DDTM
-        (65, 1.0, 13, "thermal", "dft", "no plane in the depth range"),
-        # cross-band ECC on 680 nm locks on the soil texture at quarter size: measured 45 mm
-        # deviation (19 px corner shift: passed the former rule), error 19 mm vs DDTM 1.2 mm
-        (32, 1.0, 11, "ms680", "ecc", "deviation from DDTM"),
+        # thermal DFT locks on a wrong phase peak: measured 170 mm control-point error, 180 mm
+        # deviation from the DDTM (51 thermal px) against a 67-mm parallax tolerance. The
+        # earlier cases (thermal DFT 52 mm inside the former 60-px corner rule, seed 13;
+        # cross-band ECC on 680 nm locking on the soil, seed 11) no longer occur in seeds
+        # 0-15 of the field-like canopy (ECC 2.0-4.4 mm at BBCH 32); DFT's usual thermal
+        # result at heading, 13-20 mm (DDTM 9 mm), is within the tolerance and accepted
+        (65, 1.0, 4, "thermal", "dft", "deviation from DDTM"),
     ],
 )
 def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method, reason):
-    """Quarter-size failures the former 60-px corner rule accepted are rejected now."""
+    """A gross refinement failure at quarter size is rejected and the DDTM used instead."""
     from phenofuse.calibrate.ddtm import geometric_ddtm
     from phenofuse.register import register_slave
     from phenofuse.register.methods import register_dft, register_ecc
@@ -128,8 +118,7 @@ def test_implausible_refinements_fall_back(bbch, cloudiness, seed, slave, method
     H0 = geometric_ddtm(cams[slave], cams["ms800"], d)
     out = (register_dft if method == "dft" else register_ecc)(master, img, H0)
     e_method = float(np.nanmean(control_point_error_mm(out.transform, P, Q, Z, f)))
-    assert e_method > 10.0, e_method  # measured 49 mm (DFT), 19 mm (ECC)
-    assert _old_corner_shift_px(out.transform.H, H0, (img.shape[1], img.shape[0])) < 60.0
+    assert e_method > 50.0, e_method  # measured 170 mm
     # the stage: the truth depth gives the depth range (soil included: the widest, most
     # lenient parallax a stereo depth could give)
     kind = "thermal" if slave == "thermal" else "mono"
