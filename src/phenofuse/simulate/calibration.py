@@ -264,6 +264,26 @@ def _area_sampled(
     return out
 
 
+def _posed_target_scene(tex, names, rhos, extent, p, rot, aim, centre_mm, view: int):
+    """The target's scene with its centre ``centre_mm`` (target mm) at ``aim`` (rig m),
+    rotated by ``rot`` (deg about x, y, z); seeded by the view: ``(scene, R, origin)``,
+    ``origin`` the target's first corner (rig m)."""
+    R = rotation_matrix(rot)
+    origin = aim - R @ np.array([centre_mm[0] / 1000, centre_mm[1] / 1000, 0.0])
+    scene = tg.scene_with_target(
+        tex,
+        names,
+        rhos,
+        extent,
+        p.scene,
+        float(origin[2]),
+        (float(origin[0]), float(origin[1])),
+        rot,
+        seed=p.seed + view,
+    )
+    return scene, R, origin
+
+
 def _tilted_disk_views(
     out: Path,
     p: SimulationParams,
@@ -310,19 +330,7 @@ def _tilted_disk_views(
     hi = _supersampled_rig(rig_dict, k) if k > 1 else rig
     cfg = rig.cameras[name]
     for v, (rot, aim) in enumerate(poses):
-        R = rotation_matrix(rot)
-        origin = aim - R @ np.array([mid_mm[0] / 1000, mid_mm[1] / 1000, 0.0])
-        scene = tg.scene_with_target(
-            tex,
-            names,
-            rhos,
-            extent,
-            p.scene,
-            float(origin[2]),
-            (float(origin[0]), float(origin[1])),
-            rot,
-            seed=p.seed + v,
-        )
+        scene, R, origin = _posed_target_scene(tex, names, rhos, extent, p, rot, aim, mid_mm, v)
         rng = np.random.default_rng([p.seed, 82, v])
         cap = render_rig(
             hi, scene, light, p.sensor, p.light, th, 0.0, rng, sensors=[name], correspondence=False
@@ -472,20 +480,10 @@ def write_calibration_set(out: Path, p: SimulationParams) -> Path:
         if not shoot:
             continue
         for v, (rot, aim) in enumerate(poses):
-            R = rotation_matrix(rot)
             dist = float(aim[2])
-            # put the board centre (not the first corner) at the chosen point
-            centre = aim - R @ np.array([centre_mm[0] / 1000, centre_mm[1] / 1000, 0.0])
-            scene = tg.scene_with_target(
-                tex,
-                names,
-                rhos,
-                extent,
-                p.scene,
-                float(centre[2]),
-                (float(centre[0]), float(centre[1])),
-                rot,
-                seed=p.seed + v,
+            # the board centre (not the first corner) at the chosen point
+            scene, R, centre = _posed_target_scene(
+                tex, names, rhos, extent, p, rot, aim, centre_mm, v
             )
             images = _area_sampled(
                 rig,
