@@ -70,7 +70,7 @@ FileOpt = Annotated[str, typer.Option("--file", "-f", help="Which file: campaign
 
 def _print_problem(p) -> None:
     """One validation problem: severity, file, [key or line/column], message."""
-    colour = "red" if p.severity == "error" else "yellow"
+    colour = {"error": "red", "warning": "yellow"}.get(p.severity, "blue")
     where = f" [bold]{escape('[' + p.where + ']')}[/]" if p.where else ""
     fix = f" [dim](fix: {escape(p.fix)})[/]" if getattr(p, "fix", "") else ""
     err.print(
@@ -273,6 +273,57 @@ def analyse(
         for n in result.notes.itertuples(index=False):
             err.print(f"  {n.analysis} {escape(n.subject)}: {escape(n.reason)}", highlight=False)
     out.print(f"tables: {folder / 'analysis'} and {folder / 'results.duckdb'}")
+
+
+@app.command()
+def export(
+    campaign: CampaignArg,
+    format: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="miappe-isa (ISA-Tab with the trait definition file), brapi (BrAPI v2.1 "
+            "JSON) or wide (one table per level and a data dictionary)",
+        ),
+    ] = "wide",
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", help="Folder to write [default: <output>/export/<format>]"),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing export in that folder")
+    ] = False,
+) -> None:
+    """Export the results for others: MIAPPE ISA-Tab, BrAPI v2.1 JSON or wide tables.
+
+    Run after 'phenofuse run' (and 'phenofuse analyse' to include thermal time, season
+    summaries, predictions and letters). Every export records the software version, the
+    configuration hash and the run id (provenance.json). Exit status 2 when the campaign
+    cannot be exported or the folder already holds an export (see --overwrite).
+    """
+    from phenofuse.export import FORMATS, ExportExistsError, ExportInputError, export_campaign
+
+    if format not in FORMATS:
+        err.print(f"[red]error[/]: --format {escape(format)}: use one of {', '.join(FORMATS)}")
+        raise typer.Exit(2)
+    try:
+        result = export_campaign(campaign, format, out_dir, overwrite=overwrite)
+    except (ExportInputError, ExportExistsError) as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(2) from exc
+    if result.missing:
+        err.print(
+            f"[yellow]warning[/]: {campaign}: {len(result.missing)} mandatory MIAPPE field(s) "
+            "missing, set them in campaign.toml: " + escape("; ".join(map(str, result.missing))),
+            highlight=False,
+        )
+    for note in result.notes:
+        err.print(f"note: {escape(note)}", highlight=False)
+    out.print(
+        f"{format}: {result.n_variables} variables, {result.n_observations} values, "
+        f"{len(result.files)} files in {result.folder}",
+        highlight=False,
+    )
 
 
 ModelOpt = Annotated[

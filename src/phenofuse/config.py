@@ -27,6 +27,7 @@ from phenofuse.params.qc import QcParams
 from phenofuse.params.radiometry import RadiometryParams
 from phenofuse.params.registration import RegistrationParams
 from phenofuse.params.stereo import StereoParams
+from phenofuse.params.study import StudyParams
 from phenofuse.params.traits import TraitParams
 
 __all__ = [
@@ -765,6 +766,10 @@ class CampaignConfig(Section):
     analysis: AnalysisParams = field(
         default_factory=AnalysisParams,
         description="Campaign analysis: thermal time, nitrogen, season dynamics, models, tests",
+    )
+    study: StudyParams = field(
+        default_factory=StudyParams,
+        description="Investigation and study description for MIAPPE / BrAPI exports",
     )
 
     _source: Path | None = PrivateAttr(None)

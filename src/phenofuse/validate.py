@@ -84,7 +84,8 @@ class Problem:
     Attributes
     ----------
     severity : str
-        ``"error"`` (the run cannot use this) or ``"warning"``.
+        ``"error"`` (the run cannot use this), ``"warning"`` or ``"info"`` (for another
+        command than ``run``, e.g. the MIAPPE fields an export needs).
     file : str
         The file concerned.
     where : str
@@ -576,6 +577,7 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
                             f"no {col!r} column (needed for thermal time / reports)",
                         )
                     )
+            _check_study(cfg, plots, path, plots_path, problems)
             if "sowing_date" in plots.columns:
                 for i, v in plots["sowing_date"].items():
                     try:
@@ -620,6 +622,39 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
         else:
             _validate_references(df, p, plot_ids, problems)
     return ValidationReport(problems)
+
+
+def _check_study(cfg: CampaignConfig, plots, path: Path, plots_path: Path, problems) -> None:
+    """``[study]``: the mandatory MIAPPE fields still missing (one ``info`` line: exports
+    need them, a run does not), factor columns and event plots that plots.csv lacks."""
+    import pandas as pd
+
+    from phenofuse.export.study import describe_study, missing_miappe_fields
+
+    for col in cfg.study.factors:
+        if col not in plots.columns:
+            problems.append(Problem(
+                "warning", str(path), f"study.factors.{col}",
+                f"{col!r} is not a column of {plots_path.name}",
+                fix=f"name one of: {', '.join(plots.columns)}",
+            ))  # fmt: skip
+    known = set(plots["plot_id"]) if "plot_id" in plots.columns else set()
+    for i, event in enumerate(cfg.study.events):
+        unknown = [p for p in event.plots if p not in known]
+        if unknown:
+            problems.append(Problem(
+                "warning", str(path), f"study.events[{i}].plots",
+                f"unknown plot(s) {', '.join(unknown)} (not in {plots_path.name})",
+            ))  # fmt: skip
+    desc = describe_study(cfg, plots, pd.DataFrame({"plot_id": [], "date": []}))
+    missing = missing_miappe_fields(desc, dates=False)
+    if missing:
+        problems.append(Problem(
+            "info", str(path), "study",
+            f"{len(missing)} mandatory MIAPPE field(s) missing for 'phenofuse export': "
+            + "; ".join(map(str, missing)),
+            fix="set them in campaign.toml [study] (docs/export.md#study)",
+        ))  # fmt: skip
 
 
 def _parse_date(value: str):

@@ -180,7 +180,8 @@ def _validated(config_path: Path, strict: bool, console: Console) -> list[Proble
     Configuration-level errors (and, with ``strict``, every warning) stop the run; row- and
     image-level ones become qc flags of their captures.  Returns the problems to store.
     """
-    problems = validate_campaign(config_path).problems
+    # "info" problems concern other commands (the MIAPPE fields of an export)
+    problems = [p for p in validate_campaign(config_path).problems if p.severity != "info"]
     fatal = [p for p in problems if p.severity == "error" and not _is_row_level(p)]
     if strict:
         fatal += [p for p in problems if p.severity == "warning"]

@@ -285,6 +285,36 @@ def _rig(p: SimulationParams) -> dict:
     )
 
 
+def _study_section(name: str) -> dict:
+    """``[study]`` of a simulated campaign: MIAPPE's description, saying it is simulated."""
+    n_factor = {"unit": "kg N/ha", "description": "mineral N applied (simulated crop model)"}
+    return {
+        "investigation_title": f"{name}: simulated wheat field trial (phenofuse digital twin)",
+        "investigation_description": "Synthetic close-range multi-sensor captures of wheat "
+        "micro-plots rendered by the phenofuse simulator, with their ground truth",
+        "license": "CC0-1.0",
+        "institution": "phenofuse simulator (no real institution)",
+        "country": "BE",
+        "site_name": "simulated micro-plots (site coordinates of Gembloux, Belgium)",
+        "design_description": "Simulated plots: one plot per treatment and block; nitrogen "
+        "rates split over tillering, stem elongation and flag leaf, fungicide programme",
+        "design_type": "randomized complete block design",
+        "observation_unit_description": "micro-plot imaged from 1.6 m by the field platform",
+        "growth_facility_description": "simulated field: flat soil, no irrigation",
+        "cultural_practices": "simulated: sowing date per plot in plots.csv",
+        "people": [{"name": "phenofuse simulator", "role": "data submitter"}],
+        "factors": {
+            "n_tillering": {"name": "nitrogen fertilisation at tillering", **n_factor},
+            "n_stem": {"name": "nitrogen fertilisation at stem elongation", **n_factor},
+            "n_flag": {"name": "nitrogen fertilisation at flag leaf", **n_factor},
+            "fungicide": {
+                "name": "fungicide programme",
+                "description": "BBCH stages of the fungicide applications",
+            },
+        },
+    }
+
+
 def write_common(out: Path, p: SimulationParams, rig_dict: dict, extra_paths: dict) -> Path:
     """Write rig.toml, panel.toml and campaign.toml; return the campaign.toml path."""
     c = p.campaign
@@ -309,6 +339,7 @@ def write_common(out: Path, p: SimulationParams, rig_dict: dict, extra_paths: di
         # the rig's mounting height above the mean soil: the ground distance of the stereo
         # step once the canopy hides the soil (a real platform's nominal height)
         "stereo": {"ground_fallback_distance_m": float(p.scene.camera_height_m)},
+        "study": _study_section(c.name),
     }
     _write_toml(out / "campaign.toml", camp)
     CampaignConfig.load(out / "campaign.toml")
