@@ -114,6 +114,48 @@ def data_resolver():
     return resolve_test_data
 
 
+#: The simulated ``seasons`` fixture (benchmarks/seasons.py --write-fixture).
+SEASONS = Path(__file__).parent / "agronomy" / "data" / "seasons"
+
+
+@pytest.fixture(scope="session")
+def seasons_analysis():
+    """``(about, inputs, AnalysisResult)`` of the simulated seasons fixture, analysed once per
+    session (~30 s; tests/agronomy/test_seasons_models.py and tests/export use it).
+
+    ``inputs`` holds the tables given to :func:`phenofuse.agronomy.campaign.analyse_tables`
+    (``traits``, ``captures``, ``plots``, ``weather``, ``references``)."""
+    import json
+
+    import pandas as pd
+
+    from phenofuse.agronomy.campaign import analyse_tables
+    from phenofuse.agronomy.references import parse_references
+
+    about = json.loads((SEASONS / "about.json").read_text())
+    plots = pd.read_csv(SEASONS / "plots.csv", dtype=str, keep_default_na=False)
+    weather = pd.read_parquet(SEASONS / "weather.parquet")
+    weather["time"] = weather["time"].astype(str)
+    refs_csv = pd.read_csv(SEASONS / "references.csv", dtype=str, keep_default_na=False)
+    inputs = {
+        "traits": pd.read_parquet(SEASONS / "traits.parquet"),
+        "captures": pd.read_parquet(SEASONS / "captures.parquet"),
+        "plots": plots,
+        "weather": weather.astype(str).replace({"nan": "", "None": ""}),
+        "references": parse_references(refs_csv, "references.csv", plots["plot_id"]),
+    }
+    result = analyse_tables(
+        inputs["traits"],
+        inputs["captures"],
+        plots,
+        latitude=about["latitude"],
+        timezone=about["timezone"],
+        weather=inputs["weather"],
+        references=inputs["references"],
+    )
+    return about, inputs, result
+
+
 def doc_commands(page: str, heading: str) -> list[list[str]]:
     """The ``phenofuse ...`` commands of the bash blocks in one section of a docs page.
 

@@ -10,44 +10,16 @@ version of the preset end to end). Full table: docs/methods/models.md#simulated-
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
-import pandas as pd
 import pytest
-
-from phenofuse.agronomy.campaign import analyse_tables
-from phenofuse.agronomy.references import parse_references
-
-DATA = Path(__file__).parent / "data" / "seasons"
 
 #: thesis external validation RMSE (train 20-F, 20-FP, 21-FP; test 21-F)
 THESIS = {"lai": 0.95, "dry_matter": 2.19, "n_content": 32.14, "n_pct": 0.57, "nni": 0.13}
 
 
-def _strings(df: pd.DataFrame) -> pd.DataFrame:
-    return df.astype(str).replace({"nan": "", "None": ""})
-
-
 @pytest.fixture(scope="module")
-def seasons():
-    about = json.loads((DATA / "about.json").read_text())
-    traits = pd.read_parquet(DATA / "traits.parquet")
-    captures = pd.read_parquet(DATA / "captures.parquet")
-    plots = pd.read_csv(DATA / "plots.csv", dtype=str, keep_default_na=False)
-    weather = pd.read_parquet(DATA / "weather.parquet")
-    weather["time"] = weather["time"].astype(str)
-    refs_csv = pd.read_csv(DATA / "references.csv", dtype=str, keep_default_na=False)
-    refs = parse_references(refs_csv, "references.csv", plots["plot_id"])
-    result = analyse_tables(
-        traits,
-        captures,
-        plots,
-        latitude=about["latitude"],
-        timezone=about["timezone"],
-        weather=_strings(weather),
-        references=refs,
-    )
+def seasons(seasons_analysis):
+    """``(about, AnalysisResult)``: the fixture analysed once per session (tests/conftest.py)."""
+    about, _, result = seasons_analysis
     return about, result
 
 

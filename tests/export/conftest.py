@@ -332,3 +332,19 @@ def openapi_validators() -> Callable[[Mapping[str, Any]], BrapiSchemas]:
     """:func:`openapi_schemas`: validators of inline OpenAPI ``components.schemas`` (tests of
     the conversion; needs no data)."""
     return openapi_schemas
+
+
+@pytest.fixture(scope="session")
+def demo_campaign(tmp_path_factory) -> Path:
+    """campaign.toml of the demo's trial (the simulator's ``small`` preset, seed 0: 2 plots x 2
+    dates x 2 captures and the panel captures, with its ``[study]``) at 10 % resolution, run
+    and analysed once per session (~50 s on 2 cores)."""
+    from phenofuse.agronomy.campaign import analyse_campaign
+    from phenofuse.pipeline.runner import run_campaign
+    from phenofuse.simulate import simulate_campaign
+
+    folder = tmp_path_factory.mktemp("export") / "demo"
+    path = simulate_campaign(folder, preset="small", seed=0, resolution_scale=0.1)
+    run_campaign(path, workers=1, progress=False, report=False)
+    analyse_campaign(path)
+    return path

@@ -1,9 +1,8 @@
 """``phenofuse export`` on the demo's simulated trial: wide round trip, BrAPI schemas,
 provenance, the MIAPPE fields, and no silent overwrite.
 
-The campaign is the demo's (the simulator's ``small`` preset, seed 0: 2 plots x 2 dates x 2
-captures and the panel captures) at 10 % resolution, run and analysed once for the module
-(~50 s on 2 cores); the exports read its results database.
+The campaign is the demo's (tests/export/conftest.py ``demo_campaign``), run and analysed once
+per session; the exports read its results database.
 """
 
 from __future__ import annotations
@@ -17,27 +16,20 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from phenofuse.agronomy.campaign import analyse_campaign
 from phenofuse.cli import app
 from phenofuse.export import ExportExistsError, export_campaign
-from phenofuse.pipeline.runner import run_campaign
-from phenofuse.simulate import simulate_campaign
 
 
 @pytest.fixture(scope="module")
-def campaign(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("export") / "demo"
-    path = simulate_campaign(folder, preset="small", seed=0, resolution_scale=0.1)
-    run_campaign(path, workers=1, progress=False, report=False)
-    analyse_campaign(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def exports(campaign, tmp_path_factory):
+def exports(demo_campaign, tmp_path_factory):
     """One export per format, into a fresh folder."""
     out = tmp_path_factory.mktemp("exports")
-    return {fmt: export_campaign(campaign, fmt, out / fmt) for fmt in ("wide", "brapi")}
+    return {fmt: export_campaign(demo_campaign, fmt, out / fmt) for fmt in ("wide", "brapi")}
+
+
+@pytest.fixture
+def campaign(demo_campaign):
+    return demo_campaign
 
 
 def _store(campaign, sql: str) -> pd.DataFrame:

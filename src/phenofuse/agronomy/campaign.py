@@ -102,6 +102,7 @@ def plot_date_means(traits: pd.DataFrame, plots: pd.DataFrame, timezone: str) ->
         ``trial`` and ``treatment`` (when plots.csv has them) and ``time`` (mean capture time).
     """
     t = traits[np.isfinite(traits["value"].astype(float))].copy()
+    t["time"] = pd.to_datetime(t["time"], utc=True)
     t["date"] = _local_dates(t["time"], timezone)
     flagged = t["qc"].fillna("").astype(str) != ""
     t["flagged"] = flagged
@@ -111,7 +112,7 @@ def plot_date_means(traits: pd.DataFrame, plots: pd.DataFrame, timezone: str) ->
         value=("value", "mean"),
         unit=("unit", "first"),
         n_captures=("capture_id", "nunique"),
-        time=("time", lambda s: pd.to_datetime(s, utc=True).mean()),
+        time=("time", "mean"),
     )
     n_flagged = t[flagged].groupby(keys).size().rename("n_flagged")
     out = out.join(n_flagged, how="left").fillna({"n_flagged": 0}).reset_index()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from phenofuse.export.collect import ExportInputError, collect
 
-FORMATS = ("brapi", "wide")
+FORMATS = ("miappe-isa", "brapi", "wide")
 
 __all__ = ["FORMATS", "ExportExistsError", "ExportInputError", "ExportResult", "export_campaign"]
 
@@ -45,6 +45,10 @@ def _writer(fmt: str):
         from phenofuse.export.brapi import write_brapi
 
         return write_brapi
+    if fmt == "miappe-isa":
+        from phenofuse.export.isatab import write_isatab
+
+        return write_isatab
     raise ValueError(f"unknown export format {fmt!r}: use one of {', '.join(FORMATS)}")
 
 

@@ -101,9 +101,12 @@ def build_bundle(data: ExportData, exported_at: str, config_hash: str) -> Bundle
     refs = _references(data)
     ref_rows, ref_vars = (reference_rows(refs) if refs is not None and len(refs)
                           else (None, []))  # fmt: skip
-    pred_rows, pred_vars = prediction_rows(data.analysis.get("plot_dates"), data.models)
+    dynamics = data.analysis.get("dynamics")
+    pred_rows, pred_plot, pred_vars = prediction_rows(
+        data.analysis.get("plot_dates"), dynamics, data.models
+    )
     for target in sorted(set(data.models) - {v.trait for v in pred_vars}):
-        notes.append(f"model {target}: its features are not all in the plot-date table; "
+        notes.append(f"model {target}: its features are not all in the analysis tables; "
                      "no predictions exported")  # fmt: skip
     plot_date = plot_date_table(traits, data.captures, data.plots, tz, ref_rows, pred_rows)
     about = data.analysis.get("about")
@@ -111,7 +114,7 @@ def build_bundle(data: ExportData, exported_at: str, config_hash: str) -> Bundle
     if about is not None and "key" in about.columns:
         hit = about.loc[about["key"] == "time_unit", "value"]
         time_unit = str(hit.iloc[0]) if len(hit) else time_unit
-    plot, dyn_vars = plot_table(data.analysis.get("dynamics"), data.plots, time_unit)
+    plot, dyn_vars = plot_table(dynamics, data.plots, time_unit, pred_plot)
     tables = {"capture": capture, "plot_date": plot_date}
     if len(plot):
         tables["plot"] = plot
@@ -129,6 +132,9 @@ def build_bundle(data: ExportData, exported_at: str, config_hash: str) -> Bundle
     variables.sort(key=lambda v: (order[v.level], v.id))
     cap_dates = capture.loc[capture["kind"] == "canopy", ["plot_id", "date"]]
     study = describe_study(data.config, data.plots, cap_dates)
+    if study.constant_factors:
+        notes.append("plots.csv columns with one level are not experimental factors (MIAPPE: "
+                     "2+ values): " + ", ".join(study.constant_factors))  # fmt: skip
     provenance = {
         "software": "phenofuse",
         "software_version": __version__,

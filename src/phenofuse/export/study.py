@@ -107,6 +107,7 @@ class StudyDescription:
     events: list[Event]
     materials: list[Material]
     plot_material: dict[str, str] = field(default_factory=dict)
+    constant_factors: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -184,12 +185,15 @@ def describe_study(
         or [c for c in plots.columns if c.lower() not in LAYOUT_COLUMNS]
         or (["treatment"] if "treatment" in plots.columns else [])
     )
-    factors = []
+    factors, constant = [], []
     for col in factor_cols:
         if col not in plots.columns:
             continue
         f = s.factors.get(col)
         levels = tuple(sorted(v for v in plots[col].unique() if v))
+        if len(levels) < 2:  # MIAPPE: a factor has 2+ values; one level is a constant
+            constant.append(f"{col} = {levels[0] if levels else '(empty)'}")
+            continue
         factors.append(Factor(col, (f.name if f else "") or col.replace("_", " "),
                               f.description if f else "", f.unit if f else "", levels))  # fmt: skip
     events = []
@@ -224,6 +228,7 @@ def describe_study(
         events=sorted(events, key=lambda e: (e.date, e.type)),
         materials=materials,
         plot_material=plot_material,
+        constant_factors=constant,
     )
 
 

@@ -51,8 +51,8 @@ def image_variables(traits: pd.DataFrame) -> list[ObservationVariable]:
     out = []
     for (trait, organ), g in traits.groupby(["trait", "organ"], sort=True):
         units = g["unit"].dropna().astype(str).unique()
-        out.append(image_variable(trait, organ, units[0] if len(units) else "1",
-                                  tuple(g["method"].dropna().astype(str))))  # fmt: skip
+        methods = tuple(g["method"].dropna().astype(str)) if "method" in g else ()
+        out.append(image_variable(trait, organ, units[0] if len(units) else "1", methods))
     return sorted(out, key=lambda v: v.id)
 
 
@@ -147,45 +147,81 @@ def reference_rows(refs: pd.DataFrame) -> tuple[pd.DataFrame, list[ObservationVa
 
 
 def prediction_rows(
-    plot_dates: pd.DataFrame, models: dict[str, dict]
-) -> tuple[pd.DataFrame, list[ObservationVariable]]:
-    """Each saved PLSR model applied to every plot and date that has all its features.
+    plot_dates: pd.DataFrame | None, dynamics: pd.DataFrame | None, models: dict[str, dict]
+) -> tuple[pd.DataFrame, pd.DataFrame, list[ObservationVariable]]:
+    """Each saved PLSR model applied to every plot (and date) that has all its features.
 
     ``plot_dates`` is the analysis' ``plot_dates`` table (long: ``plot_id, date, organ, trait,
-    value``), the model's training inputs.
+    value``), the models' training inputs. A model on plot-date traits (``<trait>@<organ>``)
+    predicts per plot and date; a model with season features (``...:max``,
+    ``...:<period>``: the yield model) predicts per plot, on
+    :func:`phenofuse.agronomy.modelling.yield_predictors` of ``plot_dates`` and ``dynamics``.
+
+    Returns
+    -------
+    plot_date_rows, plot_rows : pandas.DataFrame
+        ``plot_id, date, variable, value`` and ``plot_id, variable, value``.
+    variables : list of ObservationVariable
     """
+    from phenofuse.agronomy.modelling import yield_predictors
     from phenofuse.agronomy.plsr import predict_from_json
 
+    by_date, by_plot, variables = [], [], []
     if plot_dates is None or plot_dates.empty or not models:
-        return pd.DataFrame(columns=["plot_id", "date", "variable", "value"]), []
-    pd_ = plot_dates.assign(
+        return pd.DataFrame(columns=["plot_id", "date", "variable", "value"]), pd.DataFrame(
+            columns=["plot_id", "variable", "value"]), []  # fmt: skip
+    long = plot_dates.assign(
         feature=plot_dates["trait"] + "@" + plot_dates["organ"],
         date=pd.to_datetime(plot_dates["date"]).dt.strftime("%Y-%m-%d"),
     )
-    x = pd_.pivot_table(index=["plot_id", "date"], columns="feature", values="value")
-    rows, variables = [], []
+    x_date = long.pivot_table(index=["plot_id", "date"], columns="feature", values="value")
     for target, model in sorted(models.items()):
         feats = list(model.get("features", []))
+        seasonal = any(":" in f for f in feats)
+        if seasonal:
+            x = yield_predictors(plot_dates, dynamics, feats)[0].set_index("plot_id")
+        else:
+            x = x_date
         if not feats or any(f not in x.columns for f in feats):
             continue
         ok = x[feats].dropna()
         if ok.empty:
             continue
         values = np.asarray(predict_from_json(model, ok.reset_index()), float).ravel()
-        rows.append(ok.reset_index()[["plot_id", "date"]].assign(
-            variable=f"{target}_predicted", value=values))  # fmt: skip
-        variables.append(predicted_variable(target, str(model.get("target_unit", "")), model))
-    if not rows:
-        return pd.DataFrame(columns=["plot_id", "date", "variable", "value"]), variables
-    return pd.concat(rows, ignore_index=True), variables
+        keys = ok.reset_index()[["plot_id"] if seasonal else ["plot_id", "date"]]
+        rows = keys.assign(variable=f"{target}_predicted", value=values)
+        (by_plot if seasonal else by_date).append(rows)
+        unit = str(model.get("target_unit", ""))
+        variables.append(
+            predicted_variable(target, unit, model, level="plot" if seasonal else "plot_date")
+        )
+    date_rows = (
+        pd.concat(by_date, ignore_index=True)
+        if by_date
+        else pd.DataFrame(columns=["plot_id", "date", "variable", "value"])
+    )
+    plot_rows = (pd.concat(by_plot, ignore_index=True) if by_plot
+                 else pd.DataFrame(columns=["plot_id", "variable", "value"]))  # fmt: skip
+    return date_rows, plot_rows, variables
 
 
 def plot_table(
-    dynamics: pd.DataFrame | None, plots: pd.DataFrame, time_unit: str = "°C·d"
+    dynamics: pd.DataFrame | None,
+    plots: pd.DataFrame,
+    time_unit: str = "°C·d",
+    predictions: pd.DataFrame | None = None,
 ) -> tuple[pd.DataFrame, list[ObservationVariable]]:
-    """The ``plot`` level: season-curve summaries of every fitted curve."""
-    if dynamics is None or dynamics.empty:
+    """The ``plot`` level: season-curve summaries of every fitted curve, and the per-plot
+    predictions (``plot_id, variable, value``)."""
+    extra = (
+        []
+        if predictions is None or predictions.empty
+        else list(predictions[["plot_id", "variable", "value"]].itertuples(index=False, name=None))
+    )
+    if (dynamics is None or dynamics.empty) and not extra:
         return pd.DataFrame(columns=["plot_id"]), []
+    if dynamics is None:
+        dynamics = pd.DataFrame(columns=["plot_id", "trait", "organ", "unit", "smoothing"])
     summaries = [c for c in dynamics.columns if c.startswith("integral_")]
     summaries += ["max_value", "max_time"]
     rows, variables = [], {}
@@ -200,6 +236,7 @@ def plot_table(
             var = dynamics_variable(r.trait, r.organ, s, unit, str(r.smoothing))
             variables.setdefault(var.id, var)
             rows.append((r.plot_id, var.id, float(v)))
+    rows += extra
     if not rows:
         return pd.DataFrame(columns=["plot_id"]), []
     long = pd.DataFrame(rows, columns=["plot_id", "variable", "value"])

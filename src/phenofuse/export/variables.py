@@ -362,8 +362,11 @@ def reference_variable(name: str, unit: str, description: str) -> ObservationVar
     )
 
 
-def predicted_variable(target: str, unit: str, model: dict) -> ObservationVariable:
-    """The variable of a PLSR prediction (one saved model of ``phenofuse analyse``)."""
+def predicted_variable(
+    target: str, unit: str, model: dict, level: str = "plot_date"
+) -> ObservationVariable:
+    """The variable of a PLSR prediction (one saved model of ``phenofuse analyse``): per plot
+    and date, or per plot for a model on season features (yield)."""
     n = model.get("n_components", "?")
     feats = model.get("features", [])
     return ObservationVariable(
@@ -372,11 +375,12 @@ def predicted_variable(target: str, unit: str, model: dict) -> ObservationVariab
         organ="",
         kind="predicted",
         trait_name=f"{target} predicted from image traits",
-        description=f"{target} estimated by PLSR from the plot's image traits of the date",
+        description=f"{target} estimated by PLSR from the plot's image traits"
+        + (" of the date" if level == "plot_date" else " over the season"),
         method=f"PLSR, {n} components, on {len(feats)} image traits (results/models/{target}.json)",
         method_class="Computation",
         unit=unit or "1",
-        level="plot_date",
+        level=level,
         ontology=ontology_term(target, ""),
     )
 
