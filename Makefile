@@ -44,6 +44,6 @@ lint: setup ## Lint and check formatting with ruff
 	$(BIN)/ruff format --check src tests benchmarks
 
 clean: ## Remove the virtual environment, caches and demo output
-	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-isatab $(DEMO_DIR) .pytest_cache .ruff_cache
 
 .PHONY: help setup browser demo test test-fast bench lint clean

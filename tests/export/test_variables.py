@@ -85,3 +85,23 @@ def test_organ_and_band_patterns():
     assert "median over the sunlit leaf pixels" in v.method
     assert v.methods == ("m1", "m2")
     assert ontology_term("made_up", "plant").relation == "none"
+
+
+def test_docs_list_the_mapping_table():
+    """docs/export.md#ontology shows crop_ontology.csv row for row."""
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[2] / "docs" / "export.md").read_text(encoding="utf-8")
+    rows = set()
+    for line in doc.splitlines():
+        if line.startswith("| `") and line.count("|") >= 7:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            trait, organ, relation = cells[0].strip("`"), cells[1], cells[2]
+            if relation in ("variable", "trait", "none"):
+                ids = tuple(c.split(" ")[0] for c in cells[3:5])
+                rows.add((trait, "" if organ == "—" else organ, relation, ids))
+    table = {
+        (t, o, term.relation, (term.trait_id, term.variable_id))
+        for (t, o), term in ontology_table().items()
+    }
+    assert rows == table

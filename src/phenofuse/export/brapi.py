@@ -29,7 +29,7 @@ import pandas as pd
 
 from phenofuse.export.bundle import Bundle
 from phenofuse.export.study import material_id
-from phenofuse.export.variables import ONTOLOGY, ObservationVariable
+from phenofuse.export.variables import METHOD_REFERENCE, ONTOLOGY, ObservationVariable
 
 #: Common crop name of every document.
 CROP = "Wheat"
@@ -88,7 +88,7 @@ def variable_document(v: ObservationVariable) -> dict:
             "methodName": v.method,
             "methodClass": v.method_class,
             "description": v.method,
-            "bibliographicalReference": "phenofuse docs/methods; thesis: see docs/export.md",
+            "bibliographicalReference": METHOD_REFERENCE,
         },
         "scale": {
             "scaleDbId": f"scale:{v.unit}",

@@ -29,7 +29,7 @@ import pandas as pd
 
 from phenofuse.export.bundle import Bundle
 from phenofuse.export.study import MIAPPE_VERSION, Study
-from phenofuse.export.variables import ONTOLOGY
+from phenofuse.export.variables import METHOD_REFERENCE, ONTOLOGY
 
 NCBI = ("NCBITAXON", "http://purl.obolibrary.org/obo/ncbitaxon.owl", "NCBI organismal "
         "classification")  # fmt: skip
@@ -333,7 +333,7 @@ def trait_definitions(bundle: Bundle) -> pd.DataFrame:
                 "Method Accession Number": "",
                 "Method Description": f"{v.description}; {v.method}"
                 + (f" [{' | '.join(v.methods)}]" if v.methods else ""),
-                "Reference Associated to the Method": "phenofuse docs/methods",
+                "Reference Associated to the Method": METHOD_REFERENCE,
                 "Scale": v.unit,
                 "Scale Accession Number": "",
                 "Time Scale": {"capture": "date-time", "plot_date": "date"}.get(v.level, ""),

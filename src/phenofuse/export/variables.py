@@ -30,6 +30,12 @@ ONTOLOGY = {
     "doi": "10.5281/zenodo.8253720",
 }
 
+#: The method's reference: the thesis phenofuse implements, and the method pages.
+METHOD_REFERENCE = (
+    "Dandrifosse S., Dynamics of wheat organs by close-range multimodal machine vision (PhD "
+    "thesis, Gembloux Agro-Bio Tech); phenofuse docs/methods"
+)
+
 #: What each organ of the trait table covers (docs/methods/traits.md#organs).
 ORGANS = {
     "image": "all pixels of the common zone of the cameras (soil included)",
