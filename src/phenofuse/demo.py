@@ -38,8 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         f"  rasters  : {out / 'captures'}\n"
         f"  log      : {out / 'run.log'}\n"
         f"  truth    : {folder / 'truth'} (the simulator's ground truth)\n"
-        f"  next     : phenofuse analyse {campaign}; phenofuse export {campaign} --format "
-        "miappe-isa|brapi|wide",
+        f"  export   : phenofuse export {campaign} --format miappe-isa|brapi|wide",
         highlight=False,
     )
     return 0
