@@ -670,3 +670,27 @@ def test_rgb_camera_is_chosen_by_name(campaign):
     _one(campaign, "rig.toml", "", "rgb = 'ms800' is not an RGB camera")
     _edit_rig_top(campaign, rgb="rgb_right")
     assert validate_campaign(campaign).ok
+
+
+def test_missing_miappe_fields_are_one_info_line(campaign):
+    """Without [study], one info line names every mandatory MIAPPE field and its key; it is
+    neither an error nor a warning (a run needs none of it)."""
+    report = validate_campaign(campaign)
+    (info,) = [p for p in report.problems if p.severity == "info" and p.where == "study"]
+    for key in ("[study] institution", "[study] country", "[[study.people]] name"):
+        assert key in info.message
+    assert report.ok and not [p for p in report.warnings if p.where == "study"]
+    text = campaign.read_text()
+    campaign.write_text(
+        text + '\n[study]\ninstitution = "ULiège"\ncountry = "BE"\nsite_name = "Gembloux"\n'
+        'design_description = "RCBD"\nobservation_unit_description = "micro-plot"\n'
+        'growth_facility_description = "field"\n[[study.people]]\nname = "A B"\n'
+        '[study.factors.n_rate]\nname = "N"\n[[study.events]]\ntype = "fertilisation"\n'
+        'date = 2021-03-01\nplots = ["P01", "P99"]\n'
+    )
+    report = validate_campaign(campaign)
+    assert not [p for p in report.problems if p.severity == "info" and p.where == "study"]
+    (factor,) = [p for p in report.warnings if p.where == "study.factors.n_rate"]
+    assert "not a column" in factor.message and "treatment" in factor.fix
+    (event,) = [p for p in report.warnings if p.where == "study.events[0].plots"]
+    assert "P99" in event.message and "P01" not in event.message

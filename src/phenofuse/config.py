@@ -10,6 +10,8 @@ pipeline receives only its own section, never the whole configuration.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -804,6 +806,13 @@ class CampaignConfig(Section):
     def section(self, name: str) -> BaseModel:
         """The parameter model of one configuration table (what a stage receives)."""
         return getattr(self, name)
+
+
+def config_hash(cfg: CampaignConfig) -> str:
+    """Hash of the effective configuration (defaults included): the runs table's
+    ``config_hash`` and the exports' provenance."""
+    blob = json.dumps(cfg.model_dump(mode="json"), sort_keys=True).encode()
+    return hashlib.blake2b(blob, digest_size=8).hexdigest()
 
 
 def iter_fields(model: type[BaseModel], prefix: str = ""):

@@ -577,7 +577,8 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
                             f"no {col!r} column (needed for thermal time / reports)",
                         )
                     )
-            _check_study(cfg, plots, path, plots_path, problems)
+            if "plot_id" in plots.columns:
+                _check_study(cfg, plots, path, plots_path, problems)
             if "sowing_date" in plots.columns:
                 for i, v in plots["sowing_date"].items():
                     try:
@@ -627,10 +628,6 @@ def validate_campaign(path: str | Path, check_images: bool = True) -> Validation
 def _check_study(cfg: CampaignConfig, plots, path: Path, plots_path: Path, problems) -> None:
     """``[study]``: the mandatory MIAPPE fields still missing (one ``info`` line: exports
     need them, a run does not), factor columns and event plots that plots.csv lacks."""
-    import pandas as pd
-
-    from phenofuse.export.study import describe_study, missing_miappe_fields
-
     for col in cfg.study.factors:
         if col not in plots.columns:
             problems.append(Problem(
@@ -646,13 +643,12 @@ def _check_study(cfg: CampaignConfig, plots, path: Path, plots_path: Path, probl
                 "warning", str(path), f"study.events[{i}].plots",
                 f"unknown plot(s) {', '.join(unknown)} (not in {plots_path.name})",
             ))  # fmt: skip
-    desc = describe_study(cfg, plots, pd.DataFrame({"plot_id": [], "date": []}))
-    missing = missing_miappe_fields(desc, dates=False)
+    missing = cfg.study.missing_fields()
     if missing:
         problems.append(Problem(
             "info", str(path), "study",
             f"{len(missing)} mandatory MIAPPE field(s) missing for 'phenofuse export': "
-            + "; ".join(map(str, missing)),
+            + "; ".join(f"{f} ({k})" for f, k in missing),
             fix="set them in campaign.toml [study] (docs/export.md#study)",
         ))  # fmt: skip
 

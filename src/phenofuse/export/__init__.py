@@ -76,9 +76,9 @@ def export_campaign(
     ExportExistsError
         ``out`` holds files and ``overwrite`` is false.
     """
+    from phenofuse.config import config_hash
     from phenofuse.export.bundle import build_bundle
     from phenofuse.export.study import missing_miappe_fields
-    from phenofuse.pipeline.runner import config_hash
 
     write = _writer(fmt)
     data = collect(config_path)
@@ -111,7 +111,7 @@ def export_campaign(
     return ExportResult(
         folder=folder,
         files=[folder / p.relative_to(tmp) for p in written],
-        missing=missing_miappe_fields(bundle.study),
+        missing=missing_miappe_fields(data.config, bundle.study),
         notes=bundle.notes,
         n_variables=len(bundle.variables),
         n_observations=len(bundle.observations),

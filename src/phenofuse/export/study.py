@@ -232,29 +232,12 @@ def describe_study(
     )
 
 
-#: Mandatory MIAPPE v1.1 fields that only ``[study]`` can give: (field, key, attribute).
-_FROM_CONFIG = (
-    ("Contact institution", "[study] institution", "institution"),
-    ("Geographic location (country)", "[study] country", "country"),
-    ("Experimental site name", "[study] site_name", "site_name"),
-    ("Description of the experimental design", "[study] design_description",
-     "design_description"),
-    ("Observation unit description", "[study] observation_unit_description",
-     "observation_unit_description"),
-    ("Description of growth facility", "[study] growth_facility_description",
-     "growth_facility_description"),
-)  # fmt: skip
-
-
-def missing_miappe_fields(desc: StudyDescription, dates: bool = True) -> list[MissingField]:
-    """The mandatory MIAPPE v1.1 fields with no value, in checklist order.
-
-    ``dates=False`` skips the start dates (before the run, when only the captures can give
-    them)."""
-    out = [MissingField(f, k) for f, k, attr in _FROM_CONFIG if not getattr(desc, attr).strip()]
-    if not desc.people:
-        out.append(MissingField("Person name", "[[study.people]] name"))
-    for st in desc.studies if dates else ():
+def missing_miappe_fields(cfg: CampaignConfig, desc: StudyDescription) -> list[MissingField]:
+    """The mandatory MIAPPE v1.1 fields with no value, in checklist order: those only
+    ``[study]`` gives (:meth:`~phenofuse.params.study.StudyParams.missing_fields`), and a
+    study's start date when neither ``[study]``, a sowing date nor a capture gives it."""
+    out = [MissingField(f, k) for f, k in cfg.study.missing_fields()]
+    for st in desc.studies:
         if not st.start_date:
             out.append(MissingField(f"Start date of study {st.id}", "[study] start_date"))
     return out

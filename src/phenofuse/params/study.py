@@ -1,8 +1,9 @@
 """``[study]``: what a MIAPPE / BrAPI export needs and the images cannot tell.
 
 Every field is optional: a campaign without ``[study]`` still exports, and
-:func:`phenofuse.export.study.missing_miappe_fields` lists each mandatory MIAPPE v1.1 field
-that is missing (``phenofuse validate`` and ``phenofuse export`` print them in one warning).
+:meth:`StudyParams.missing_fields` lists each mandatory MIAPPE v1.1 field that only this
+section can give and that is missing (``phenofuse validate`` prints them as one info line,
+``phenofuse export`` as one warning).
 The site (latitude, longitude, elevation) comes from ``[site]``; the biological material
 (variety per plot) and the experimental factors from ``plots.csv``.
 """
@@ -100,3 +101,24 @@ class StudyParams(Section):
     events: list[EventParams] = field(
         default_factory=list, description="Dated events (sowing comes from plots.csv)"
     )
+
+    def missing_fields(self) -> list[tuple[str, str]]:
+        """The mandatory MIAPPE v1.1 fields only ``[study]`` gives that are empty, in
+        checklist order: ``(field, key that supplies it)``."""
+        out = [
+            (f, f"[study] {attr}") for f, attr in _FROM_CONFIG if not getattr(self, attr).strip()
+        ]
+        if not self.people:
+            out.append(("Person name", "[[study.people]] name"))
+        return out
+
+
+#: Mandatory MIAPPE v1.1 fields that only ``[study]`` can give: (field, attribute).
+_FROM_CONFIG = (
+    ("Contact institution", "institution"),
+    ("Geographic location (country)", "country"),
+    ("Experimental site name", "site_name"),
+    ("Description of the experimental design", "design_description"),
+    ("Observation unit description", "observation_unit_description"),
+    ("Description of growth facility", "growth_facility_description"),
+)

@@ -8,7 +8,6 @@ the main process alone writes the DuckDB store, the run log and the exports.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -32,7 +31,7 @@ from rich.progress import (
 
 import phenofuse
 from phenofuse.capture import Campaign, Capture, load_campaign
-from phenofuse.config import CampaignConfig
+from phenofuse.config import CampaignConfig, config_hash
 from phenofuse.pipeline.context import campaign_context, load_panel
 from phenofuse.pipeline.framework import Step
 from phenofuse.pipeline.steps import STEPS, step_by_name
@@ -156,12 +155,6 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:
         return os.cpu_count() or 1
-
-
-def config_hash(cfg: CampaignConfig) -> str:
-    """Hash of the effective configuration (defaults included)."""
-    blob = json.dumps(cfg.model_dump(mode="json"), sort_keys=True).encode()
-    return hashlib.blake2b(blob, digest_size=8).hexdigest()
 
 
 def _selected_steps(steps: tuple[Step, ...], only: Iterable[str] | None) -> frozenset[str] | None:
