@@ -156,6 +156,57 @@ def seasons_analysis():
     return about, inputs, result
 
 
+#: Panel reflectance of the MicaSense RedEdge sample (upstream's values, per band nm).
+MICASENSE_PANEL = "475=0.67,560=0.69,668=0.68,840=0.61,717=0.67"
+
+
+@pytest.fixture(scope="session")
+def micasense_imported(shared_data, tmp_path_factory) -> tuple[Path, str]:
+    """``phenofuse import micasense`` of the real RedEdge sample: (campaign folder, printed
+    report). Shared by tests/test_import_micasense.py and tests/export (read-only use)."""
+    from typer.testing import CliRunner
+
+    from phenofuse.cli import app
+
+    out = tmp_path_factory.mktemp("import") / "rededge"
+    source = shared_data / "micasense_rededge_2017"
+    result = CliRunner().invoke(
+        app, ["import", "micasense", str(source), "--out", str(out),
+              "--panel-reflectance", MICASENSE_PANEL],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def run_ddtm_only(out: Path) -> Path:
+    """Run an imported campaign, registration restricted to the DDTM (``real-time``): the
+    slave pixels then sit where the rig's plane homography puts them."""
+    import tomli_w
+
+    from phenofuse.pipeline.runner import run_campaign
+
+    path = out / "campaign.toml"
+    doc = tomllib.loads(path.read_text())
+    doc["registration"]["strategy"] = "real-time"
+    path.write_text(tomli_w.dumps(doc))
+    summary = run_campaign(path, workers=1, progress=False, report=False)
+    assert summary.status_counts.get("ok") == 2, summary.status_counts
+    return out
+
+
+@pytest.fixture(scope="session")
+def ddtm_runner():
+    """:func:`run_ddtm_only`, for tests that run other imports the same way."""
+    return run_ddtm_only
+
+
+@pytest.fixture(scope="session")
+def micasense_ran(micasense_imported) -> Path:
+    """The imported RedEdge campaign (dls_ils = "auto": BRF from the panel capture), run once
+    per session with the DDTM registration."""
+    return run_ddtm_only(micasense_imported[0])
+
+
 def doc_commands(page: str, heading: str) -> list[list[str]]:
     """The ``phenofuse ...`` commands of the bash blocks in one section of a docs page.
 

@@ -13,18 +13,14 @@ from __future__ import annotations
 
 import csv
 import json
-import tomllib
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import tifffile
-import tomli_w
-from typer.testing import CliRunner
 
 from phenofuse.calibrate.response import polygon_mask
-from phenofuse.cli import app
 from phenofuse.config import CampaignConfig, PanelConfig, RigConfig
 from phenofuse.geometry import plane_homography, rig_cameras
 from phenofuse.io.importers import import_micasense
@@ -34,7 +30,6 @@ from phenofuse.io.micasense import (
     read_micasense_capture,
     undistort,
 )
-from phenofuse.pipeline.runner import run_campaign
 from phenofuse.register.rig import ALIGNED_INTERPOLATION
 
 pytestmark = pytest.mark.slow
@@ -55,14 +50,8 @@ def source(shared_data) -> Path:
 
 
 @pytest.fixture(scope="module")
-def imported(source, tmp_path_factory) -> tuple[Path, str]:
-    out = tmp_path_factory.mktemp("import") / "rededge"
-    result = CliRunner().invoke(
-        app,
-        ["import", "micasense", str(source), "--out", str(out), "--panel-reflectance", REFLECTANCE],
-    )
-    assert result.exit_code == 0, result.output
-    return out, result.output
+def imported(micasense_imported) -> tuple[Path, str]:
+    return micasense_imported
 
 
 def test_import_writes_a_valid_campaign(imported, source):
@@ -129,34 +118,22 @@ def test_import_writes_a_valid_campaign(imported, source):
         assert words in flat, words
 
 
-def _run_ddtm_only(out: Path) -> Path:
-    """Run an imported campaign, registration restricted to the DDTM: the slave pixels then
-    sit where the rig's plane homography puts them, so the reference can be put there too
-    (registration itself is tested in tests/register/)."""
-    path = out / "campaign.toml"
-    doc = tomllib.loads(path.read_text())
-    doc["registration"]["strategy"] = "real-time"
-    path.write_text(tomli_w.dumps(doc))
-    summary = run_campaign(path, workers=1, progress=False, report=False)
-    assert summary.status_counts.get("ok") == 2, summary.status_counts
-    return out
+@pytest.fixture(scope="module")
+def ran(micasense_ran) -> Path:
+    """The imported campaign (dls_ils = "auto": BRF from the panel capture), run
+    (tests/conftest.py)."""
+    return micasense_ran
 
 
 @pytest.fixture(scope="module")
-def ran(imported) -> Path:
-    """The imported campaign (dls_ils = "auto": BRF from the panel capture), run."""
-    return _run_ddtm_only(imported[0])
-
-
-@pytest.fixture(scope="module")
-def ran_with_dls(source, tmp_path_factory) -> Path:
+def ran_with_dls(source, tmp_path_factory, ddtm_runner) -> Path:
     """The same import with every DLS record referenced (dls_ils = "always"), run."""
     out = tmp_path_factory.mktemp("import_dls") / "rededge"
     rho = {float(k): float(v) for k, v in (p.split("=") for p in REFLECTANCE.split(","))}
     report = import_micasense(source, out, rho, dls_ils="always")
     assert report.ils_referenced == ["IMG_0000", "IMG_0001"]
     assert not [p for p in report.problems if p.severity == "error"], report.problems
-    return _run_ddtm_only(out)
+    return ddtm_runner(out)
 
 
 def _micasense_reflectance(source: Path) -> dict[str, tuple[np.ndarray, float]]:

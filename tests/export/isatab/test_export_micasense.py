@@ -5,35 +5,21 @@ the three formats; each validates like the simulated trial's."""
 from __future__ import annotations
 
 import json
-import tomllib
 
 import pandas as pd
 import pytest
-import tomli_w
-from typer.testing import CliRunner
 
-from phenofuse.cli import app
 from phenofuse.export import export_campaign
-from phenofuse.pipeline.runner import run_campaign
 
 pytestmark = pytest.mark.slow
 
-REFLECTANCE = "475=0.67,560=0.69,668=0.68,840=0.61,717=0.67"  # upstream's panel values
-
 
 @pytest.fixture(scope="module")
-def rededge(shared_data, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rededge") / "campaign"
-    res = CliRunner().invoke(app, ["import", "micasense", str(shared_data /
-                                   "micasense_rededge_2017"), "--out", str(out),
-                                   "--panel-reflectance", REFLECTANCE])  # fmt: skip
-    assert res.exit_code == 0, res.output
-    path = out / "campaign.toml"
-    doc = tomllib.loads(path.read_text())
-    doc["registration"]["strategy"] = "real-time"  # the DDTM only: fast, enough here
-    path.write_text(tomli_w.dumps(doc))
-    run_campaign(path, workers=1, progress=False, report=False)
-    return {fmt: export_campaign(path, fmt) for fmt in ("miappe-isa", "brapi", "wide")}
+def rededge(micasense_ran):
+    """The imported, run RedEdge campaign (tests/conftest.py), exported in each format."""
+    path = micasense_ran / "campaign.toml"
+    out = micasense_ran / "results" / "export-tests"
+    return {fmt: export_campaign(path, fmt, out / fmt) for fmt in ("miappe-isa", "brapi", "wide")}
 
 
 def test_rededge_isatab_validates(rededge, isatab_tools):
@@ -68,7 +54,7 @@ def test_rededge_brapi_validates(rededge, brapi_openapi):
 def test_rededge_wide_has_the_flight_values(rededge):
     folder = rededge["wide"].folder
     wide = pd.read_parquet(folder / "capture.parquet").set_index("capture_id")
-    traits = pd.read_parquet(folder.parents[1] / "traits.parquet")
+    traits = pd.read_parquet(folder.parents[1] / "traits.parquet")  # results/
     for r in traits.itertuples():
         assert wide.at[r.capture_id, f"{r.trait}@{r.organ}"] == r.value or (
             pd.isna(r.value) and pd.isna(wide.at[r.capture_id, f"{r.trait}@{r.organ}"])
