@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -114,6 +115,23 @@ def ensure_venv() -> Path:
     if failure:
         pytest.fail(f"{failure}\n{manual_build_instructions()}", pytrace=False)
     return VENV_PYTHON
+
+
+def _build_in_background() -> None:
+    try:
+        ensure_venv()
+    except BaseException:  # noqa: BLE001 - pytest.fail's outcome too: the fixture retries and reports
+        pass
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """When the session will need the venv and it is not ready, start building it now, in a
+    background thread: the ~45-s install then overlaps the tests collected before these (the
+    fixture waits on the same file lock)."""
+    here = Path(__file__).parent
+    if venv_ready() or not any(Path(str(item.path)).is_relative_to(here) for item in items):
+        return
+    threading.Thread(target=_build_in_background, name="isatab-venv", daemon=True).start()
 
 
 class IsaTabCheckError(RuntimeError):
