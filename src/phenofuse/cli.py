@@ -288,7 +288,7 @@ def export(
     ] = "wide",
     out_dir: Annotated[
         Path | None,
-        typer.Option("--out", help="Folder to write [default: <output>/export/<format>]"),
+        typer.Option("--out", help="Folder to write (default: <output>/export/<format>)"),
     ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing export in that folder")
@@ -296,10 +296,11 @@ def export(
 ) -> None:
     """Export the results for others: MIAPPE ISA-Tab, BrAPI v2.1 JSON or wide tables.
 
-    Run after 'phenofuse run' (and 'phenofuse analyse' to include thermal time, season
-    summaries, predictions and letters). Every export records the software version, the
-    configuration hash and the run id (provenance.json). Exit status 2 when the campaign
-    cannot be exported or the folder already holds an export (see --overwrite).
+    Run after 'phenofuse run'; the analysis tables it (or 'phenofuse analyse') wrote are
+    exported too: thermal time, season summaries, predictions, letters. Every export records
+    the software version, the configuration hash and the run id (provenance.json). Exit
+    status 2 when the campaign cannot be exported or the folder already holds an export
+    (see --overwrite).
     """
     from phenofuse.export import FORMATS, ExportExistsError, ExportInputError, export_campaign
 
