@@ -173,18 +173,6 @@ class IsaTabTools:
         comments), factors, protocols with parameters, contacts and comments."""
         return self._call("load", folder)
 
-    def run_cli(self, command: str, folder: Path, *args: str) -> dict:
-        """Run ``isatab_check.py COMMAND FOLDER ARGS`` once (a fresh process) and return its
-        JSON output; raises :class:`IsaTabCheckError` when it exits non-zero."""
-        cmd = [str(self.python), "-I", str(self.script), command, str(folder), *args]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=CALL_TIMEOUT)
-        if proc.returncode != 0:
-            raise IsaTabCheckError(
-                f"{' '.join(cmd)} exited with {proc.returncode}: "
-                f"{proc.stdout.strip()} {proc.stderr.strip()[-2000:]}"
-            )
-        return json.loads(proc.stdout)
-
     def close(self) -> None:
         if self._proc is not None:
             if self._proc.stdin:
