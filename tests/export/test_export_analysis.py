@@ -76,8 +76,7 @@ def test_predictions_are_the_saved_models(bundle):
 
 def test_yield_predicted_per_plot(bundle):
     b, result = bundle
-    if "yield" not in result.models:
-        pytest.skip("no yield model on this fixture")
+    assert "yield" in result.models  # the seasons fixture has yields for 8+ plots
     plot = b.tables["plot"].set_index("plot_id")
     samples = result.tables["yield_samples"].set_index("plot_id")
     model = result.models["yield"]

@@ -111,7 +111,7 @@ def export_campaign(
     return ExportResult(
         folder=folder,
         files=[folder / p.relative_to(tmp) for p in written],
-        missing=missing_miappe_fields(data.config, bundle.study),
+        missing=missing_miappe_fields(data.config.study, bundle.study),
         notes=bundle.notes,
         n_variables=len(bundle.variables),
         n_observations=len(bundle.observations),

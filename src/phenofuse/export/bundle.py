@@ -131,7 +131,8 @@ def build_bundle(data: ExportData, exported_at: str, config_hash: str) -> Bundle
     order = {"capture": 0, "plot_date": 1, "plot": 2}
     variables.sort(key=lambda v: (order[v.level], v.id))
     cap_dates = capture.loc[capture["kind"] == "canopy", ["plot_id", "date"]]
-    study = describe_study(data.config, data.plots, cap_dates)
+    cfg = data.config
+    study = describe_study(cfg.study, cfg.campaign, cfg.site, data.plots, cap_dates)
     if study.constant_factors:
         notes.append("plots.csv columns with one level are not experimental factors (MIAPPE: "
                      "2+ values): " + ", ".join(study.constant_factors))  # fmt: skip

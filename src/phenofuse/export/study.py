@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import pandas as pd
 
-from phenofuse.config import CampaignConfig
+from phenofuse.config import CampaignInfo, SiteConfig
+from phenofuse.params.study import StudyParams
 
 MIAPPE_VERSION = "1.1"
 
@@ -136,21 +137,24 @@ def _dates(values: pd.Series) -> list[str]:
 
 
 def describe_study(
-    cfg: CampaignConfig, plots: pd.DataFrame, capture_dates: pd.DataFrame
+    s: StudyParams,
+    campaign: CampaignInfo,
+    site: SiteConfig,
+    plots: pd.DataFrame,
+    capture_dates: pd.DataFrame,
 ) -> StudyDescription:
     """Resolve the study description: ``[study]`` first, then what the data tell.
 
     Parameters
     ----------
-    cfg
-        The campaign configuration.
+    s, campaign, site
+        ``[study]``, ``[campaign]`` (name, description) and ``[site]`` of campaign.toml.
     plots
         plots.csv (text columns).
     capture_dates
         ``plot_id, date`` (local ``YYYY-MM-DD``) of the canopy captures.
     """
-    s = cfg.study
-    name = cfg.campaign.name
+    name = campaign.name
     plots = plots.fillna("").astype(str)
     trials = (
         sorted(t for t in plots["trial"].unique() if t) if "trial" in plots.columns else []
@@ -168,7 +172,7 @@ def describe_study(
         title = s.title or (f"{name}: trial {trial}" if trial else name)
         if s.title and trial and len(trials) > 1:
             title = f"{s.title} (trial {trial})"
-        studies.append(Study(sid, trial, title, s.description or cfg.campaign.description,
+        studies.append(Study(sid, trial, title, s.description or campaign.description,
                              start, end, ids))  # fmt: skip
     genus, _, species = s.organism.partition(" ")
     varieties = sorted(v for v in plots.get("variety", pd.Series(dtype=str)).unique() if v)
@@ -207,15 +211,15 @@ def describe_study(
     return StudyDescription(
         investigation_id=s.investigation_id or _slug(name),
         investigation_title=s.investigation_title or name,
-        investigation_description=s.investigation_description or cfg.campaign.description,
+        investigation_description=s.investigation_description or campaign.description,
         license=s.license,
         studies=studies,
         institution=s.institution,
         country=s.country,
         site_name=s.site_name,
-        latitude=cfg.site.latitude,
-        longitude=cfg.site.longitude,
-        elevation_m=cfg.site.elevation_m,
+        latitude=site.latitude,
+        longitude=site.longitude,
+        elevation_m=site.elevation_m,
         design_description=s.design_description,
         design_type=s.design_type,
         observation_unit_level_hierarchy=s.observation_unit_level_hierarchy,
@@ -232,11 +236,11 @@ def describe_study(
     )
 
 
-def missing_miappe_fields(cfg: CampaignConfig, desc: StudyDescription) -> list[MissingField]:
+def missing_miappe_fields(study: StudyParams, desc: StudyDescription) -> list[MissingField]:
     """The mandatory MIAPPE v1.1 fields with no value, in checklist order: those only
     ``[study]`` gives (:meth:`~phenofuse.params.study.StudyParams.missing_fields`), and a
     study's start date when neither ``[study]``, a sowing date nor a capture gives it."""
-    out = [MissingField(f, k) for f, k in cfg.study.missing_fields()]
+    out = [MissingField(f, k) for f, k in study.missing_fields()]
     for st in desc.studies:
         if not st.start_date:
             out.append(MissingField(f"Start date of study {st.id}", "[study] start_date"))
