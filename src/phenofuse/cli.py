@@ -191,8 +191,10 @@ def run(
 
     Exit status: 0 every capture succeeded; 1 some capture failed or was partial, or a
     manifest row was rejected (results of the others are written); 2 the campaign is invalid
-    (nothing was run; with --strict, warnings count).
+    (nothing was run; with --strict, warnings count); 3 another run or analysis of the same
+    campaign is in progress (nothing was run; the message names its process).
     """
+    from phenofuse.pipeline.lock import EXIT_LOCKED, CampaignLocked
     from phenofuse.pipeline.runner import EXIT_INVALID, CampaignInvalid, run_campaign
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING)
@@ -216,6 +218,9 @@ def run(
         more = " (--strict: warnings count)" if strict else ""
         err.print(f"fix these problems (see 'phenofuse validate') and run again{more}")
         raise typer.Exit(EXIT_INVALID) from exc
+    except CampaignLocked as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(EXIT_LOCKED) from exc
     except KeyError as exc:
         err.print(f"[red]error[/]: {exc.args[0]}")
         raise typer.Exit(EXIT_INVALID) from exc
@@ -251,19 +256,28 @@ def analyse(
 
     Writes the tables into results/results.duckdb (analysis_<name>) and results/analysis/
     (CSV), the models into results/models/ (JSON); prints what could not be analysed and why.
-    Exit status 2 when an input table is unusable (the message names file, row and fix).
+    Exit status 2 when an input table is unusable (the message names file, row and fix); 3
+    when a run or another analysis of the campaign is in progress (nothing was written).
     """
+    from contextlib import nullcontext
+
     from phenofuse.agronomy.campaign import AnalysisInputError, analyse_campaign
+    from phenofuse.config import CampaignConfig
+    from phenofuse.pipeline.lock import EXIT_LOCKED, CampaignLocked, campaign_lock
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING)
+    folder = CampaignConfig.load(campaign).output_dir
+    # held while it reads too: a run in progress would change the tables under it
+    lock = campaign_lock(folder, "analyse") if folder.is_dir() else nullcontext()
     try:
-        result = analyse_campaign(campaign)
+        with lock:
+            result = analyse_campaign(campaign)
     except AnalysisInputError as exc:
         err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
         raise typer.Exit(2) from exc
-    from phenofuse.config import CampaignConfig
-
-    folder = CampaignConfig.load(campaign).output_dir
+    except CampaignLocked as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(EXIT_LOCKED) from exc
     for name, table in result.tables.items():
         out.print(f"{name:>14}: {len(table)} rows")
     for target in result.models:

@@ -465,7 +465,15 @@ def analyse_campaign(config_path: str | Path, write: bool = True) -> AnalysisRes
 
 def write_analysis(result: AnalysisResult, output_dir: Path) -> None:
     """Tables into the results database (``analysis_<name>``, each replaced in one
-    transaction) and as CSV under ``analysis/``; models as JSON under ``models/``."""
+    transaction) and as CSV under ``analysis/``; models as JSON under ``models/``, under the
+    campaign's lock (:mod:`phenofuse.pipeline.lock`; re-entrant: ``run`` already holds it)."""
+    from phenofuse.pipeline.lock import campaign_lock
+
+    with campaign_lock(output_dir, "analyse"):
+        _write_analysis(result, output_dir)
+
+
+def _write_analysis(result: AnalysisResult, output_dir: Path) -> None:
     import json
 
     import duckdb

@@ -15,6 +15,7 @@ import time
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from phenofuse.capture import Campaign, Capture, load_campaign
 from phenofuse.config import CampaignConfig, config_hash
 from phenofuse.pipeline.context import campaign_context, load_panel
 from phenofuse.pipeline.framework import Step
+from phenofuse.pipeline.lock import campaign_lock
 from phenofuse.pipeline.steps import STEPS, step_by_name
 from phenofuse.pipeline.store import Store
 from phenofuse.pipeline.worker import CaptureResult, Job, process_capture
@@ -46,7 +48,8 @@ FLUSH_EVERY = 64
 FLUSH_S = 2.0
 
 
-#: Exit status of ``phenofuse run`` (and ``validate``).
+#: Exit status of ``phenofuse run`` (and ``validate``); ``EXIT_LOCKED`` (3,
+#: :mod:`phenofuse.pipeline.lock`): another command holds the campaign, nothing was run.
 EXIT_OK, EXIT_SOME_FAILED, EXIT_INVALID = 0, 1, 2
 
 #: Validation problems printed by ``run`` before "... and N more".
@@ -238,10 +241,59 @@ def run_campaign(
     ------
     CampaignInvalid
         When configuration-level problems prevent the run (every problem is listed).
+    CampaignLocked
+        When another process (a run, an analysis) holds the campaign's lock: nothing is
+        validated or written (exit status ``EXIT_LOCKED``).
     """
     t0 = time.perf_counter()
-    console = console or Console(stderr=True)
     config_path = Path(config_path).resolve()
+    # held from before anything is written until the analysis and the report are
+    with _run_lock(config_path):
+        return _run(
+            t0,
+            config_path,
+            workers,
+            scheduler,
+            only,
+            force,
+            progress,
+            steps,
+            console or Console(stderr=True),
+            on_result,
+            report,
+            analyse,
+            strict,
+            keep_failures,
+        )
+
+
+def _run_lock(config_path: Path) -> AbstractContextManager:
+    """The campaign's lock; none when ``campaign.toml`` does not load (the validation then
+    says why and nothing is written)."""
+    try:
+        out = CampaignConfig.load(config_path).output_dir
+    except (OSError, ValueError):  # TOML and schema errors are ValueErrors
+        return nullcontext()
+    return campaign_lock(out, "run")
+
+
+def _run(
+    t0,
+    config_path,
+    workers,
+    scheduler,
+    only,
+    force,
+    progress,
+    steps,
+    console,
+    on_result,
+    report,
+    analyse,
+    strict,
+    keep_failures,
+) -> RunSummary:
+    """:func:`run_campaign` under the campaign's lock."""
     problems = _validated(config_path, strict, console)
     cfg = CampaignConfig.load(config_path)
     campaign: Campaign = load_campaign(cfg)
