@@ -280,7 +280,7 @@ def test_heights_at_heading_with_the_nominal_ground(sim_cache, cloudiness):
         f"{p95:.3f} (truth {p95_true:.3f}), plausible "
         f"{res.traits['plausible_height_pct'][0]:.1f} %, > 5 cm {np.mean(err > 0.05):.3f}"
     )
-    assert res.plant_mask_source == "exr_relative" and iou >= 0.9
+    assert res.plant_mask_source.startswith("exr_relative") and iou >= 0.9
     assert res.ground_method in ("soil_mode", "nominal")
     assert res.ground_distance_m == pytest.approx(H, abs=0.01)
     # issue #4 must-holds (plausible: see above)

@@ -270,6 +270,24 @@ class StereoParams(Section):
         ge=0,
         le=1,
     )
+    yellow_blue_max: float = field(
+        0.15,
+        description="Senescent tissue in the RGB plant mask: pixels that are not green "
+        "(Excess Red) and whose blue share B / (R + G + B) is below this count as plant for "
+        "the heights, the ground estimate and the leaf angles (ripening canopies are yellow; "
+        "soil has more blue); 0 = green tissue only. Same meaning as [plant] "
+        "rgb_yellow_blue_max",
+        ge=0,
+        le=1,
+    )
+    yellow_min_share: float = field(
+        0.05,
+        description="Yellow pixels join the plant mask once they cover this share of the "
+        "image (a senescent canopy); below it they are mostly sunlit soil and the mask is "
+        "green tissue alone. Same meaning as [plant] rgb_senescent_min",
+        ge=0,
+        le=1,
+    )
     plausible_min_distance_m: float = field(
         0.6,
         description="Plausible top of the canopy, as a distance below the cameras (thesis: "

@@ -10,7 +10,7 @@ import numpy as np
 
 from phenofuse.geometry import PinholeCamera
 from phenofuse.params.stereo import StereoParams
-from phenofuse.segment.plant import rgb_plant_mask
+from phenofuse.segment.plant import linearise_srgb, rgb_vegetation_mask
 from phenofuse.stereo.depth import estimate_ground_distance, height_map, left_points
 from phenofuse.stereo.descriptors import LeafAngles, Trait, height_traits, leaf_angles
 from phenofuse.stereo.disparity import (
@@ -51,7 +51,8 @@ class StereoResult:
     plant_mask_source : str
         ``"given"``, ``"exr_relative"`` (RGB Excess Red on relative reflectance, the
         camera's channel gains), ``"exr"`` (fixed threshold on digital numbers),
-        ``"exr_otsu"`` (adaptive threshold) or ``"none"`` (every pixel).
+        ``"exr_otsu"`` (adaptive threshold) or ``"none"`` (every pixel); ``+yellow`` when
+        yellow (senescent) tissue joins the green (``yellow_min_share`` of the image).
     plant_mask : numpy.ndarray
         Boolean ``H x W`` plant mask used for the traits.
     binning : int
@@ -112,6 +113,7 @@ def stereo_capture(
     ear_mask: np.ndarray | None = None,
     rectification: Rectification | None = None,
     channel_gains: Sequence[float] | None = None,
+    srgb: bool = False,
 ) -> StereoResult:
     """Depth, height and 3-D traits of one stereo capture.
 
@@ -130,8 +132,9 @@ def stereo_capture(
     params
         Stereo parameters; defaults when None.
     plant_mask
-        Boolean ``H x W`` plant mask in the left grid; None = RGB Excess Red mask of the left
-        image when it is RGB, else every pixel.
+        Boolean ``H x W`` plant mask in the left grid; None = the RGB plant mask of the left
+        image when it is RGB (green by Excess Red, and yellow senescent tissue once it covers
+        ``params.yellow_min_share`` of the image), else every pixel.
     ear_mask
         Optional boolean ``H x W`` ear mask in the left grid (ear-top height; ears are left
         out of the leaf angles).
@@ -141,6 +144,9 @@ def stereo_capture(
         The left camera's white-target response of R, G, B (``[cameras.*] channel_gains``):
         the Excess Red mask is then computed on relative reflectance with the fixed
         threshold; None = adaptive threshold (:func:`~phenofuse.segment.plant.rgb_plant_mask`).
+    srgb
+        The left image is sRGB-encoded (a JPEG): it is linearised for the plant mask, whose
+        chromaticity thresholds hold on linear values.
 
     Returns
     -------
@@ -168,6 +174,7 @@ def stereo_capture(
         valid = bin_image(valid.astype(np.uint8) * 255, b) == 255
 
     img = np.asarray(left)
+    soil_ambiguous = False
     if plant_mask is not None:
         plant = np.asarray(plant_mask, bool)
         if plant.shape != img.shape[:2]:
@@ -176,14 +183,27 @@ def stereo_capture(
             )
         mask_source = "given"
     elif img.ndim == 3 and img.shape[2] >= 3:
-        plant, _, how = rgb_plant_mask(
-            img[..., :3],
+        rgb = linearise_srgb(img[..., :3], 255.0) if srgb else img[..., :3]
+        vm = rgb_vegetation_mask(
+            rgb,
             params.exr_threshold,
             channel_gains,
             params.exr_adaptive,
             params.exr_max_valley_ratio,
+            params.yellow_blue_max,
+            params.yellow_min_share,
         )
+        # yellow joins once the canopy shows senescent tissue: before that the few "yellow"
+        # pixels are mostly sunlit soil (BBCH 39: 2.5 % of the image, 7 % of it plant)
+        ripening = params.yellow_blue_max > 0 and vm.yellow_share >= params.yellow_min_share
+        plant = vm.mask if ripening else vm.green
+        if ripening and vm.ambiguous:
+            # ripe straw and pale ears have the colour of soil: their depths are not the ground
+            soil_ambiguous = True
+            qc.append(f"soil_colour_ambiguous:{vm.unresolved_share:.2f}")
+        how = vm.threshold_method
         mask_source = {"otsu": "exr_otsu", "relative_reflectance": "exr_relative"}.get(how, "exr")
+        mask_source += "+yellow" if ripening else ""
     else:
         plant = np.ones(img.shape[:2], bool)
         mask_source = "none"
@@ -202,7 +222,7 @@ def stereo_capture(
     if params.camera_ground_distance_m is not None:
         ground, method = float(params.camera_ground_distance_m), "config"
     else:
-        soil = None if mask_source == "none" else ~plant
+        soil = None if mask_source == "none" or soil_ambiguous else ~plant
         # matched (unfilled) depths: filling spreads the leaves' depth over the soil gaps
         raw_depth = left_points(disp.raw, rect, b)[..., 2] if disp.fill != "none" else depth
         ground, method = estimate_ground_distance(

@@ -46,16 +46,24 @@ def qc_record(flag: str, min_agreement: float, ground_m: float) -> Qc:
     if code == "ground_distance" and value == "nominal":  # the platform's height: heights hold
         return Qc(
             code,
-            "too little soil visible for the ground estimate: ground = [stereo] "
+            "no soil usable for the ground estimate: ground = [stereo] "
             f"ground_fallback_distance_m ({ground_m:.3f} m)",
             severity="info",
         )
     if code == "ground_distance":
         return Qc(
             code,
-            f"too little soil visible for the ground estimate: ground = {value} of all depths "
+            f"no soil usable for the ground estimate: ground = {value} of all depths "
             f"({ground_m:.3f} m), unreliable in a closed canopy",
             fix="set [stereo] ground_fallback_distance_m to the platform's nominal height",
+        )
+    if code == "soil_colour_ambiguous":
+        return Qc(
+            code,
+            f"ripening canopy: {float(value):.0%} of the left image is soil-coloured (bare "
+            "soil, ripe straw and pale ears look alike) while yellow tissue shows; those "
+            "pixels count as soil in the plant mask but are not used for the ground estimate",
+            severity="info",
         )
     if code == "leaf_angle_noise_dominated" and value == "nan":
         return Qc(

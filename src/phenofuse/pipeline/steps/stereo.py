@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from phenofuse.geometry import PinholeCamera
-from phenofuse.io.images import InputError
+from phenofuse.io.images import InputError, encoding_of
 from phenofuse.params.stereo import StereoParams
 from phenofuse.pipeline.framework import Step, StepContext, StepOutput, TraitValue, resolve_role
 from phenofuse.stereo.errors import StereoInputError
@@ -43,6 +43,7 @@ def stereo_step(ctx: StepContext) -> StepOutput:
             PinholeCamera.from_config(right_name, right_cam),
             p,
             channel_gains=left_cam.channel_gains,
+            srgb=encoding_of(left) == "srgb",
         )
     except StereoInputError as exc:
         raise InputError(f"stereo_{exc.reason}", str(exc)) from exc
@@ -89,7 +90,7 @@ STEP = Step(
     sensors=(("stereo_left", "stereo_right"),),
     section="stereo",
     outputs=("<left>/depth", "<left>/height", "depth", "height"),
-    version="4",
+    version="5",
     traits=(
         "height_median",
         "height_p75",
