@@ -210,3 +210,81 @@ def test_invalid_arguments():
         season_dynamics(df, smoothing="loess")
     with pytest.raises(ValueError, match="min_dates"):
         season_dynamics(df, min_dates=3)
+
+
+def _brute_force_gcv(t, y, lam):
+    """GCV of ``make_smoothing_spline(t, y, lam)`` from its hat matrix, built column by column
+    from the fits of unit vectors (independent of :func:`penalty_matrix`)."""
+    from scipy.interpolate import make_smoothing_spline
+
+    n = t.size
+    hat = np.column_stack([make_smoothing_spline(t, np.eye(n)[i], lam=lam)(t) for i in range(n)])
+    resid = y - hat @ y
+    return n * float(resid @ resid) / (n - np.trace(hat)) ** 2
+
+
+def test_gcv_lambda_is_the_minimum_of_the_gcv_criterion():
+    """Our λ scores no worse than the best of a dense independent scan (to 0.1 %), and its
+    score is the criterion of scipy's fitted spline at that λ."""
+    from phenofuse.agronomy.dynamics import gcv_lambda
+
+    for seed in range(3):
+        t, y = sample(seed=seed)
+        t = np.sort(t)
+        lam, score = gcv_lambda(t, y)
+        assert score == pytest.approx(_brute_force_gcv(t, y, lam), rel=1e-6)
+        scan = min(_brute_force_gcv(t, y, lam_) for lam_ in np.logspace(2, 10, 161))
+        assert score <= scan * 1.001
+
+
+def test_gcv_does_not_depend_on_the_time_unit():
+    """scipy's own GCV searches λ in (0, n) whatever the unit of t: on °C·d it interpolates
+    (λ of order 10⁵-10⁷ is needed). Ours gives the same curve for t in °C·d and in k°C·d."""
+    t, y = sample(seed=1)
+    a = fit_season_curve(t, y)
+    b = fit_season_curve(t / 1000.0, y)
+    np.testing.assert_allclose(a(a.times), b(b.times), atol=1e-9)
+
+
+def test_gcv_smooths_the_noise_instead_of_interpolating_it():
+    """A slow logistic rise (a height or a cover, 0.8 over 1500 °C·d) seen on 8 dates with
+    noise σ = 0.05, 40 seeds: GCV smooths 22 of the 40 series (with 8 dates it often prefers
+    interpolation, a known trait of GCV for small n); the squared error to the truth at the
+    dates, summed, is 0.81 of the observations' (measured). scipy's lam=None interpolates on
+    °C·d: 1.00. On the sharp double logistic above GCV stays near interpolation: the curve's
+    curvature, not the noise, dominates there."""
+    fit_sq, obs_sq = 0.0, 0.0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        t = np.linspace(300.0, 1800.0, 8) + rng.uniform(-30, 30, 8)
+        true = 0.8 * expit((t - 900.0) / 150.0)
+        y = true + rng.normal(0.0, 0.05, t.size)
+        fit_sq += float(np.sum((fit_season_curve(t, y)(t) - true) ** 2))
+        obs_sq += float(np.sum((y - true) ** 2))
+    assert fit_sq / obs_sq < 0.9
+
+
+def test_smoothing_spline_is_scipys_make_smoothing_spline():
+    """The natural cubic spline through (I + λK)⁻¹ y is the penalised minimiser that scipy
+    fits with a given λ: equal to 1e-9 on and between the dates, and in its integral."""
+    from scipy.interpolate import make_smoothing_spline
+
+    from phenofuse.agronomy.dynamics import smoothing_spline
+
+    t, y = sample(seed=2)
+    t, y = t[np.argsort(t)], y[np.argsort(t)]
+    dense = np.linspace(t[0], t[-1], 301)
+    for lam in (0.0, 1e3, 1e5, 1e7, 1e10):
+        ours, ref = smoothing_spline(t, y, lam), make_smoothing_spline(t, y, lam=lam)
+        np.testing.assert_allclose(ours(dense), ref(dense), atol=1e-9)
+        assert ours.integrate(t[1], t[-2]) == pytest.approx(ref.integrate(t[1], t[-2]), abs=1e-7)
+
+
+def test_maximum_of_the_smoothing_spline_is_exact():
+    """The roots of f' give the maximum: no better value on a grid of 20 001 points."""
+    t, y = sample(seed=3)
+    curve = fit_season_curve(t, y)
+    value, when = curve.maximum()
+    grid = np.linspace(curve.first_time, curve.last_time, 20001)
+    assert np.nanmax(curve(grid)) <= value + 1e-12
+    assert float(curve(when)) == pytest.approx(value, abs=1e-12)

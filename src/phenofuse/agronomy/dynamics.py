@@ -13,7 +13,12 @@ explicit and reproducible:
 
 * ``smoothing="gcv"`` (default): the penalised cubic smoothing spline minimising
   ``Σ (y_i − f(t_i))² + λ ∫ f''(t)² dt`` with λ chosen by generalised cross-validation
-  (Craven & Wahba 1979), scipy ``make_smoothing_spline(lam=None)``;
+  (Craven & Wahba 1979) in the Demmler–Reinsch basis (:func:`gcv_lambda`). The minimiser is
+  the natural cubic spline through its fitted values ``ĝ = (I + λK)⁻¹ y`` (Green & Silverman
+  1994, Theorem 2.4; :func:`smoothing_spline`), the spline scipy's
+  ``make_smoothing_spline(lam=λ)`` returns (tested). Not ``make_smoothing_spline(lam=None)``:
+  scipy searches λ in (0, n), a range in the unit of t³, so on thermal times (°C·d, λ of order
+  10⁵–10⁷) its "GCV" spline interpolates the noise;
 * ``smoothing=<float>``: the same spline with that fixed λ, in (°C·d)³ (λ does not depend on
   the unit of the trait: both terms scale with its square);
 * ``smoothing="noise"``: the thesis' ``UnivariateSpline`` (k = 3) with ``s = n σ̂²``, σ̂ the
@@ -39,7 +44,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 import pandas as pd
-from scipy.interpolate import UnivariateSpline, make_smoothing_spline
+from scipy.interpolate import CubicSpline, UnivariateSpline
 from scipy.optimize import minimize_scalar
 
 #: Periods of the thesis (Ch. VIII §4), °C·d: name -> (start, end).
@@ -47,7 +52,8 @@ DEFAULT_PERIODS: dict[str, tuple[float, float]] = {
     "ear_fertility": (412.0, 725.0),
     "grain_filling": (725.0, 1139.0),
 }
-#: Fewest distinct dates for a cubic smoothing spline (scipy's make_smoothing_spline needs 5).
+#: Fewest distinct dates for a cubic smoothing spline: with n dates the penalty has n − 2
+#: non-zero eigenvalues, and GCV on fewer than 5 dates hardly constrains λ.
 DEFAULT_MIN_DATES = 5
 #: Spacing of the evaluated curve grid, °C·d.
 DEFAULT_GRID_STEP = 10.0
@@ -104,12 +110,125 @@ def robust_noise_sigma(times: np.ndarray, values: np.ndarray) -> float:
     return float(MAD_TO_SIGMA * np.median(np.abs(e)))
 
 
+#: GCV search: log10 of the dimensionless λ·d̃ (d̃ the median non-zero eigenvalue of the
+#: penalty), coarse step, and the fine step of the refinement around the coarse minimum.
+GCV_LOG_RANGE = (-6.0, 6.0)
+GCV_COARSE_STEP, GCV_FINE_STEP = 0.05, 0.001
+
+
+def penalty_matrix(t: np.ndarray) -> np.ndarray:
+    """Roughness penalty ``K = Q R⁻¹ Qᵀ`` of the natural cubic spline through knots ``t``.
+
+    For the natural cubic spline ``g`` interpolating values ``g_i`` at ``t_i``,
+    ``∫ g''(t)² dt = gᵀ K g`` (Green & Silverman 1994, *Nonparametric regression and
+    generalized linear models*, §2.1.2): with ``h_i = t_{i+1} − t_i``, ``Q`` is ``n × (n−2)``
+    with ``Q[j−1, j] = 1/h_{j−1}``, ``Q[j, j] = −1/h_{j−1} − 1/h_j``, ``Q[j+1, j] = 1/h_j``
+    and ``R`` the symmetric tridiagonal ``(n−2) × (n−2)`` matrix with ``R[j, j] = (h_{j−1} +
+    h_j)/3`` and ``R[j, j+1] = h_j/6`` (columns indexed by the interior knots j = 1..n−2).
+
+    Parameters
+    ----------
+    t
+        Strictly increasing knots (°C·d), at least 3.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``n × n`` symmetric positive semi-definite matrix (1/°C·d³), null space the lines.
+    """
+    t = np.asarray(t, dtype=float)
+    n, h = t.size, np.diff(t)
+    j = np.arange(n - 2)
+    q = np.zeros((n, n - 2))
+    q[j, j] = 1.0 / h[:-1]
+    q[j + 1, j] = -1.0 / h[:-1] - 1.0 / h[1:]
+    q[j + 2, j] = 1.0 / h[1:]
+    r = np.diag((h[:-1] + h[1:]) / 3.0)
+    r[j[:-1], j[:-1] + 1] = r[j[:-1] + 1, j[:-1]] = h[1:-1] / 6.0
+    return q @ np.linalg.solve(r, q.T)
+
+
+def gcv_lambda(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """λ of the cubic smoothing spline by generalised cross-validation.
+
+    With ``K = U diag(d) Uᵀ`` (:func:`penalty_matrix`) the fitted values are
+    ``ĝ = (I + λK)⁻¹ y`` and, with ``z = Uᵀ y`` (Demmler–Reinsch basis),
+
+        GCV(λ) = n ‖y − ĝ‖² / (n − tr S)²,   ‖y − ĝ‖² = Σ (λ d_k z_k / (1 + λ d_k))²,
+        tr S = Σ 1 / (1 + λ d_k)
+
+    (Craven & Wahba 1979). It is minimised over ``log10(λ d̃)`` in ``GCV_LOG_RANGE`` (d̃ the
+    median non-zero eigenvalue, which makes the search independent of the unit of t): a grid
+    of step 0.05, refined with step 0.001 around its minimum. A minimum at the upper end is
+    the least-squares line, at the lower end interpolation.
+
+    Parameters
+    ----------
+    t
+        Strictly increasing times (°C·d), at least 3.
+    y
+        Values at ``t`` (trait unit).
+
+    Returns
+    -------
+    lam : float
+        λ ((°C·d)³), as in :func:`smoothing_spline` (and scipy ``make_smoothing_spline``).
+    score : float
+        GCV(λ) (trait unit²).
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    d, u = np.linalg.eigh(penalty_matrix(t))
+    d = np.clip(d, 0.0, None)
+    z2 = (u.T @ y) ** 2
+    n = t.size
+    scale = float(np.median(d[d > d.max() * 1e-12]))
+
+    def scores(logs: np.ndarray) -> np.ndarray:
+        ld = (10.0**logs / scale)[:, None] * d[None, :]
+        shrink = ld / (1.0 + ld)
+        rss = (shrink**2 * z2[None, :]).sum(axis=1)
+        return n * rss / (n - (1.0 - shrink).sum(axis=1)) ** 2
+
+    lo, hi = GCV_LOG_RANGE
+    coarse = np.arange(lo, hi + GCV_COARSE_STEP / 2, GCV_COARSE_STEP)
+    i = int(np.argmin(scores(coarse)))
+    fine = np.arange(
+        max(lo, coarse[i] - GCV_COARSE_STEP), min(hi, coarse[i] + GCV_COARSE_STEP), GCV_FINE_STEP
+    )
+    g = scores(fine)
+    k = int(np.argmin(g))
+    return float(10.0 ** fine[k] / scale), float(g[k])
+
+
+def smoothing_spline(t: np.ndarray, y: np.ndarray, lam: float) -> CubicSpline:
+    """The cubic smoothing spline of ``(t, y)`` with penalty ``λ``: the natural cubic spline
+    through ``ĝ = (I + λK)⁻¹ y`` (:func:`penalty_matrix`; Green & Silverman 1994, §2.3).
+
+    Parameters
+    ----------
+    t
+        Strictly increasing times (°C·d), at least 3.
+    y
+        Values (trait unit).
+    lam
+        λ ≥ 0 ((°C·d)³); 0 interpolates.
+
+    Returns
+    -------
+    scipy.interpolate.CubicSpline
+        Natural boundary conditions (zero second derivative at both ends).
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    fitted = np.linalg.solve(np.eye(t.size) + lam * penalty_matrix(t), y) if lam > 0 else y
+    return CubicSpline(t, fitted, bc_type="natural")
+
+
 def _describe(smoothing: Smoothing) -> str:
     if smoothing == "gcv":
-        return "make_smoothing_spline(lam=GCV)"
+        return "smoothing_spline(lam=GCV)"
     if smoothing == "noise":
         return "UnivariateSpline(k=3, s=n*sigma_mad^2)"
-    return f"make_smoothing_spline(lam={float(smoothing):.6g})"
+    return f"smoothing_spline(lam={float(smoothing):.6g})"
 
 
 def _check_smoothing(smoothing: Smoothing) -> None:
@@ -125,7 +244,7 @@ def _check_smoothing(smoothing: Smoothing) -> None:
 
 
 def _min_dates_needed(smoothing: Smoothing) -> int:
-    # make_smoothing_spline needs 5 points; UnivariateSpline(k=3) needs k + 1 = 4.
+    # the smoothing spline: 5 dates (DEFAULT_MIN_DATES); UnivariateSpline(k=3): k + 1 = 4.
     return 4 if smoothing == "noise" else 5
 
 
@@ -140,7 +259,8 @@ class SeasonCurve:
     values : np.ndarray
         Mean observed value at each time (trait unit).
     method : str
-        The spline and its smoothing choice, e.g. ``make_smoothing_spline(lam=GCV)``.
+        The spline and its smoothing choice, e.g. ``smoothing_spline(lam=GCV=2.1e+06)`` (the
+        λ GCV chose, (°C·d)³).
     note : str
         Warnings of the fitting routine, if any ('' otherwise).
     """
@@ -188,10 +308,19 @@ class SeasonCurve:
     def maximum(self) -> tuple[float, float]:
         """Maximum of the curve over the observed range: (value in trait unit, time °C·d).
 
-        A dense grid of 2001 points finds the best cell, a bounded scalar search refines it
-        within its neighbours; the ends of the range count (a rising curve peaks at the last
-        date).
+        The ends of the range count (a rising curve peaks at the last date). For the smoothing
+        spline (piecewise cubic) the candidates are exact: the ends and the roots of f'. For
+        the ``"noise"`` spline a dense grid of 2001 points finds the best cell and a bounded
+        scalar search refines it within its neighbours.
         """
+        spl = self.spline
+        if isinstance(spl, CubicSpline):  # exact: the ends and the roots of f'
+            roots = spl.derivative().roots(extrapolate=False)
+            cand = np.concatenate([[self.first_time, self.last_time], np.real(roots)])
+            cand = cand[(cand >= self.first_time) & (cand <= self.last_time)]
+            vals = np.asarray(spl(cand), dtype=float)
+            i = int(np.argmax(vals))
+            return float(vals[i]), float(cand[i])
         grid = np.linspace(self.first_time, self.last_time, MAX_SEARCH_POINTS)
         vals = np.asarray(self.spline(grid), dtype=float)
         i = int(np.argmax(vals))
@@ -230,7 +359,7 @@ def fit_season_curve(
         ((°C·d)³, 0 interpolates); ``"noise"``: ``UnivariateSpline(k=3, s=n σ̂²)`` with the
         robust σ̂ of :func:`robust_noise_sigma`.
     min_dates : int
-        Fewest distinct dates to fit (default 5; at least 5 for the make_smoothing_spline
+        Fewest distinct dates to fit (default 5; at least 5 for the smoothing_spline
         choices, 4 for ``"noise"``).
 
     Returns
@@ -278,9 +407,12 @@ def fit_season_curve(
                 s = ut.size * sigma**2
                 spline = UnivariateSpline(ut, uy, k=3, s=s, ext="const")
                 method = f"UnivariateSpline(k=3, s=n*sigma_mad^2={s:.6g})"
+            elif smoothing == "gcv":
+                lam, _ = gcv_lambda(ut, uy)
+                spline = smoothing_spline(ut, uy, lam)
+                method = f"smoothing_spline(lam=GCV={lam:.4g})"
             else:
-                lam = None if smoothing == "gcv" else float(smoothing)
-                spline = make_smoothing_spline(ut, uy, lam=lam)
+                spline = smoothing_spline(ut, uy, float(smoothing))
         except (ValueError, np.linalg.LinAlgError, RuntimeError) as exc:
             raise CurveError(f"spline fit failed: {exc}") from exc
     note = "; ".join(sorted({str(w.message).strip().splitlines()[0] for w in caught}))
@@ -443,7 +575,9 @@ def season_dynamics(
         "max_time",
         "reason",
     ]
-    curve_frames: list[pd.DataFrame] = []
+    curve_keys: list[tuple] = []
+    curve_times: list[np.ndarray] = []
+    curve_values: list[np.ndarray] = []
     rows: list[dict] = []
     data = traits[needed + (["unit"] if has_unit else [])]
     for key, group in data.groupby(by, sort=True, dropna=False):
@@ -482,15 +616,18 @@ def season_dynamics(
                 row[f"integral_{name}"] = value
             row["max_value"], row["max_time"] = curve.maximum()
             grid = curve_grid(curve, grid_step)
-            frame = pd.DataFrame({time_col: grid, "value": curve(grid)})
-            for col, val in reversed(ident.items()):
-                frame.insert(0, col, val)
-            curve_frames.append(frame)
+            curve_keys.append(key)
+            curve_times.append(grid)
+            curve_values.append(curve(grid))
         row["reason"] = "; ".join(reasons)
         rows.append(row)
     summary = pd.DataFrame(rows, columns=summary_cols)
-    if curve_frames:
-        curves = pd.concat(curve_frames, ignore_index=True)
+    if curve_keys:
+        sizes = [g.size for g in curve_times]
+        idents = pd.DataFrame(curve_keys, columns=by)
+        curves = idents.loc[np.repeat(np.arange(len(sizes)), sizes)].reset_index(drop=True)
+        curves[time_col] = np.concatenate(curve_times)
+        curves["value"] = np.concatenate(curve_values)
     else:
         curves = pd.DataFrame(columns=[*by, time_col, "value"])
     return SeasonDynamics(curves=curves, summary=summary.reset_index(drop=True))

@@ -63,25 +63,31 @@ def match_references(
         are left out.
     """
     wide = _feature_table(plot_dates)
-    refs = refs.assign(date=pd.to_datetime(refs["date"]).dt.normalize())
-    rows = []
-    by_plot = {p: g for p, g in wide.groupby("plot_id")}
-    for r in refs.itertuples(index=False):
-        g = by_plot.get(str(r.plot_id))
-        if g is None:
-            continue
-        gap = (g["date"] - r.date).abs()
-        i = gap.idxmin()
-        days = int(gap.loc[i].days)
-        if days > max_days_apart:
-            continue
-        row = g.loc[i].to_dict()
-        row.update(
-            plot_id=str(r.plot_id), date=r.date, image_date=g.loc[i, "date"], days_apart=days,
-            variable=r.variable, reference=float(r.value),
-        )  # fmt: skip
-        rows.append(row)
-    return pd.DataFrame(rows)
+    refs = refs.assign(
+        date=pd.to_datetime(refs["date"]).dt.normalize().astype("datetime64[ns]"),
+        plot_id=refs["plot_id"].astype(str),
+    )
+    if wide.empty or refs.empty:
+        return pd.DataFrame()
+    wide = wide.assign(
+        plot_id=wide["plot_id"].astype(str), image_date=wide["date"].astype("datetime64[ns]")
+    )
+    wide = wide.drop(columns="date").sort_values("image_date", kind="stable")
+    left = refs[["plot_id", "date", "variable", "value"]].reset_index(drop=True)
+    left["_row"] = np.arange(len(left))
+    left = left.sort_values("date", kind="stable")
+    # nearest image date of the same plot; of two equally near, the earlier one
+    m = pd.merge_asof(
+        left, wide, left_on="date", right_on="image_date", by="plot_id", direction="nearest"
+    )
+    m = m.dropna(subset=["image_date"])
+    m["days_apart"] = (m["image_date"] - m["date"]).abs().dt.days.astype(int)
+    m = m[m["days_apart"] <= max_days_apart].sort_values("_row", kind="stable")
+    m = m.rename(columns={"value": "reference"}).drop(columns="_row")
+    m["reference"] = m["reference"].astype(float)
+    features = [c for c in wide.columns if c not in ("plot_id", "image_date")]
+    cols = ["plot_id", *features, "date", "image_date", "days_apart", "variable", "reference"]
+    return m[cols].reset_index(drop=True)
 
 
 def _samples(matched: pd.DataFrame, plots_info: pd.DataFrame, features, by: str):

@@ -194,14 +194,14 @@ class DynamicsParams(Section):
     smoothing: Literal["gcv", "noise"] | float = field(
         "gcv",
         description="Smoothing of the cubic spline: 'gcv' = penalty lambda by generalised "
-        "cross-validation (scipy make_smoothing_spline); a number = that lambda ((°C·d)^3, "
+        "cross-validation (searched on a unit-free scale); a number = that lambda ((°C·d)^3, "
         "0 interpolates); 'noise' = the thesis' UnivariateSpline with s = n sigma^2 (robust "
         "noise estimate); the thesis does not state its smoothing factor",
     )
     min_dates: int = field(
         5,
         description="Fewest distinct dates a plot's trait curve needs to be fitted (5 for "
-        "make_smoothing_spline, 4 for 'noise')",
+        "the smoothing spline, 4 for 'noise')",
         ge=4,
     )
     time_axis: Literal["pvtu", "thermal_time"] = field(
