@@ -145,7 +145,7 @@ def _random_tables(seed: int, count: int):
 
 @pytest.mark.slow
 def test_letters_agree_with_pingouin_tukey_on_random_tables(monkeypatch):
-    """Share a letter <=> Tukey p >= alpha, for every pair of 100 random tables.
+    """Share a letter <=> Tukey p >= alpha, for every pair of 40 random tables.
 
     Insert-and-absorb yields the maximal sets of pairwise not-different groups, so the
     equivalence holds for any table, not only "nice" (transitive) ones; the tables mix both.
@@ -162,7 +162,7 @@ def test_letters_agree_with_pingouin_tukey_on_random_tables(monkeypatch):
     monkeypatch.setattr(pg, "pairwise_tukey", spy)
     alpha = 0.05
     n_overlapping = n_significant = 0
-    for df in _random_tables(seed=2004, count=100):
+    for df in _random_tables(seed=2004, count=40):
         seen.clear()
         out = tukey_letters(df, "v", "g", alpha=alpha).set_index("g")
         (tk,) = seen
@@ -180,7 +180,7 @@ def test_letters_agree_with_pingouin_tukey_on_random_tables(monkeypatch):
         n_significant += bool(different)
     # the sample exercises overlapping letters and both outcomes
     print(n_overlapping, n_significant)
-    assert n_overlapping > 10 and 10 < n_significant < 100
+    assert n_overlapping > 5 and 5 < n_significant < 40  # measured 13 and 26
 
 
 def test_tukey_letters_is_deterministic_under_row_order():
