@@ -37,21 +37,20 @@ def test_fixture_is_the_full_preset(seasons):
 
 
 def test_lai_beats_the_thesis_leaving_each_trial_out(seasons):
-    """LAI: leave-one-trial-out RMSE 0.488 m²/m² (R² 0.90) against the thesis' 0.95; the
+    """LAI: leave-one-trial-out RMSE 0.453 m²/m² (R² 0.91) against the thesis' 0.95; the
     bar keeps a 20 % margin below the thesis."""
     _, result = seasons
     assert _rmse(result, "lai", "trial") < 0.8 * THESIS["lai"]
 
 
-def test_dry_matter_leaving_each_trial_out_is_at_the_thesis_level(seasons):
-    """DM: leave-one-trial-out RMSE 2.24 t/ha (R² 0.83) against the thesis' 2.19: 2 % above
-    it, not below (docs/methods/models.md#simulated-seasons: a linear model under-predicts
-    the late, high dry matter and over-predicts 3-8 t/ha; the ear ratio, a thesis
-    predictor, needs <= 1 mm/px RGB images, which the preset's 1/4 resolution is not). The
-    bar guards this level (10 % above the thesis) until the gap is closed."""
+def test_dry_matter_beats_the_thesis_leaving_each_trial_out(seasons):
+    """DM: leave-one-trial-out RMSE 1.52 t/ha (R² 0.92) against the thesis' 2.19 (the 21-F
+    fold alone, the thesis' split: 1.77). It was 2.24 until the stereo plant mask kept
+    yellow tissue: from BBCH 75 the green-only mask lost the heights of the ripening plots,
+    and the late, high dry matter had no height to follow (docs/methods/models.md). The
+    bar keeps a 20 % margin below the thesis."""
     _, result = seasons
-    rmse = _rmse(result, "dry_matter", "trial")
-    assert rmse < 1.1 * THESIS["dry_matter"]
+    assert _rmse(result, "dry_matter", "trial") < 0.8 * THESIS["dry_matter"]
 
 
 def test_nitrogen_models_are_reported_beside_the_thesis(seasons):
