@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import tifffile
 
-from phenofuse.config import CameraConfig, CampaignConfig, RigConfig, SiteConfig
+from phenofuse.config import CameraConfig, CampaignConfig, RigConfig, SiteConfig, path_problem
 from phenofuse.io.images import InputError, read_image
 from phenofuse.io.spectra import Spectrum, SpectrumError, read_ils_spectrum
 from phenofuse.io.tables import GAIN_PREFIX, parse_float, parse_gain, parse_time, read_table
@@ -264,7 +264,8 @@ def parse_manifest(
     """Turn manifest rows into captures, collecting every row problem.
 
     Rows without a usable ``capture_id``, ``time`` or ``kind`` are dropped (their issue has
-    ``fatal_for_row=True``); other problems keep the row and flag it.
+    ``fatal_for_row=True``); other problems keep the row and flag it (an image or ILS cell that
+    is not a usable path, :func:`phenofuse.config.path_problem`, is left out).
     """
     captures: list[Capture] = []
     issues: list[ManifestIssue] = []
@@ -333,7 +334,10 @@ def parse_manifest(
         exposures: dict[str, float] = {}
         for s in sensors:
             cell = row.get(s, "")
-            if cell:
+            unusable = path_problem(cell) if cell else None
+            if unusable:
+                issue(s, f"manifest:path:{s}", f"not a usable path: {unusable}; no image", False)
+            elif cell:
                 p = Path(cell).expanduser()
                 images[s] = p if p.is_absolute() else (base / p)
             ecol = f"exposure_{s}"
@@ -370,7 +374,10 @@ def parse_manifest(
                     issue(gcol, f"manifest:gain:{s}", f"{exc}; gain 1 used", False)
         ils_cell = row.get("ils", "")
         ils = None
-        if ils_cell:
+        unusable = path_problem(ils_cell) if ils_cell else None
+        if unusable:
+            issue("ils", "manifest:ils", f"not a usable path: {unusable}; no ILS record", False)
+        elif ils_cell:
             p = Path(ils_cell).expanduser()
             ils = p if p.is_absolute() else base / p
         captures.append(

@@ -66,6 +66,44 @@ DEFAULT_SENSORS = (
 
 SENSOR_NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
 
+#: Longest file or folder name the usual file systems allow (bytes, UTF-8).
+NAME_MAX = 255
+
+
+def path_problem(value: str) -> str | None:
+    """Why ``value`` cannot name a file at all, or None when it can (existing or not).
+
+    Parameters
+    ----------
+    value
+        A path as written in a configuration key or a manifest cell.
+
+    Returns
+    -------
+    str or None
+        ``"it contains a NUL character"``, ``"its name ... is longer than 255 bytes"`` or
+        ``"~user cannot be expanded"``: the operating system would raise instead of saying
+        the file does not exist.
+    """
+    if "\x00" in value:
+        return "it contains a NUL character"
+    for part in Path(value).parts:
+        if len(part.encode("utf-8", "replace")) > NAME_MAX:
+            return f"its name {part[:20]}... is longer than {NAME_MAX} bytes"
+    try:
+        Path(value).expanduser()
+    except RuntimeError:
+        return f"{value.split('/')[0]} cannot be expanded (no such user or home folder)"
+    return None
+
+
+def _usable_path(value: str | None) -> str | None:
+    """Field validator of the keys that name a file: :func:`path_problem` as a ValueError."""
+    problem = None if value is None else path_problem(value)
+    if problem:
+        raise ValueError(f"not a usable path: {problem}")
+    return value
+
 
 # --------------------------------------------------------------------------------------
 # rig.toml
@@ -233,6 +271,11 @@ class CameraConfig(Section):
         gt=0,
     )
 
+    @field_validator("filter_curve", "flat_field")
+    @classmethod
+    def _files(cls, value: str | None) -> str | None:
+        return _usable_path(value)
+
     @field_validator("distortion")
     @classmethod
     def _distortion_length(cls, value: list[float]) -> list[float]:
@@ -396,6 +439,11 @@ class RigConfig(Section):
     )
     ils: IlsConfig = field(default_factory=IlsConfig, description="Incident-light spectrometer")
 
+    @field_validator("ddtm", "response")
+    @classmethod
+    def _files(cls, value: str | None) -> str | None:
+        return _usable_path(value)
+
     @field_validator("cameras")
     @classmethod
     def _names(cls, value: dict[str, CameraConfig]) -> dict[str, CameraConfig]:
@@ -522,6 +570,11 @@ class PanelTarget(Section):
         "(MicaSense panels are calibrated per band): used for a camera whose band_nm is "
         "within half its bandwidth of a key, before the spectrum",
     )
+
+    @field_validator("reflectance_file")
+    @classmethod
+    def _file(cls, value: str | None) -> str | None:
+        return _usable_path(value)
 
     @model_validator(mode="after")
     def _reflectance_given(self) -> PanelTarget:
@@ -658,6 +711,9 @@ def resolve_panel_files(data: dict, base: Path) -> dict:
     out["targets"] = {}
     for name, t in targets.items():
         if isinstance(t, dict) and t.get("reflectance_file") and "wavelength_nm" not in t:
+            problem = path_problem(str(t["reflectance_file"]))
+            if problem:
+                raise ValueError(f"targets.{name}.reflectance_file: not a usable path: {problem}")
             p = Path(str(t["reflectance_file"])).expanduser()
             p = p if p.is_absolute() else base / p
             try:
@@ -698,7 +754,7 @@ class SiteConfig(Section):
     def _tz(cls, value: str) -> str:
         try:
             ZoneInfo(value)
-        except (ZoneInfoNotFoundError, ValueError) as exc:
+        except (ZoneInfoNotFoundError, ValueError, OSError) as exc:  # OSError: a long name
             raise ValueError(
                 f"unknown time zone {value!r}: use an IANA name such as 'Europe/Brussels'"
             ) from exc
@@ -717,6 +773,11 @@ class PathsConfig(Section):
         None, description="Optional destructive references (LAI, dry matter, %N, ...)"
     )
     panel: str | None = field(None, description="Optional reflectance panel spectra (panel.toml)")
+
+    @field_validator("rig", "captures", "plots", "output", "weather", "references", "panel")
+    @classmethod
+    def _files(cls, value: str | None) -> str | None:
+        return _usable_path(value)
 
 
 class ProcessingConfig(Section):

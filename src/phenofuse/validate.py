@@ -36,6 +36,7 @@ from phenofuse.config import (
     RigConfig,
     StereoPairConfig,
     model_of,
+    path_problem,
 )
 from phenofuse.io.images import (
     IMAGE_SUFFIXES,
@@ -745,6 +746,8 @@ def _validate_manifest(
         fix = ""
         if issue.reason == "manifest:plot_id" and "not in plots.csv" in issue.message:
             fix = "add the plot to plots.csv or correct plot_id"
+        elif issue.reason.startswith("manifest:path:") or issue.reason == "manifest:ils":
+            fix = f"correct the path, relative to {cfg.root}, or leave the cell empty"
         problems.append(
             Problem(
                 "error",
@@ -760,7 +763,18 @@ def _validate_manifest(
         images = dict(cap.images)
         for s in unverified:
             cell = row.get(s, "") if s in df.columns else ""
-            if cell:
+            unusable = path_problem(cell) if cell else None
+            if unusable:
+                problems.append(
+                    Problem(
+                        "error",
+                        f,
+                        f"line {cap.line}, column {s!r}",
+                        f"not a usable path: {unusable}",
+                        f"correct the path, relative to {cfg.root}, or leave the cell empty",
+                    )
+                )
+            elif cell:
                 p = Path(cell).expanduser()
                 images[s] = p if p.is_absolute() else cfg.root / p
         for sensor, img in images.items():
@@ -1060,7 +1074,8 @@ def _check_image_content(
     cap_file: str,
     problems: list[Problem],
 ) -> None:
-    """Read a few images per sensor: bit depth, thermal °C, band centre in the metadata."""
+    """Read a few images per sensor: bit depth, thermal °C, band centre in the metadata; an
+    image whose pixels cannot be read is an error of its manifest cell."""
     sensors = [s for s in samples if samples[s]]
     if not sensors:
         return
@@ -1070,7 +1085,19 @@ def _check_image_content(
         for line, img in _spread(samples[name], per):
             try:
                 read.append((line, img, image_summary(img)))
-            except Exception:  # unreadable: reported by the header check
+            except Exception as exc:  # the readers raise many types for corrupt files
+                # its header read (the size check): the pixel data are damaged
+                problems.append(
+                    Problem(
+                        "error",
+                        cap_file,
+                        f"line {line}, column {name!r}",
+                        f"{img.name}: the header reads but the pixels do not "
+                        f"({type(exc).__name__}: {exc}); the run flags the capture "
+                        f"unreadable:{name}",
+                        "copy the image again from the camera (a damaged or truncated file?)",
+                    )
+                )
                 continue
         if not read:
             continue

@@ -190,7 +190,15 @@ def read_pages(path: str | Path) -> list[np.ndarray]:
 
 def image_shape(path: str | Path) -> tuple[int, ...]:
     """Shape of a TIFF's first page (as stored), or of a PNG / JPEG as :func:`read_image`
-    returns it (``H x W`` or ``H x W x 3``), without reading the pixels."""
+    returns it (``H x W`` or ``H x W x 3``), without reading the pixels.
+
+    Raises
+    ------
+    ValueError
+        When the header gives no image (fewer than 2 dimensions or an empty one), as
+        :func:`read_image` says of such a file; the readers' own errors for a file they
+        cannot parse.
+    """
     if image_format(path) in ("png", "jpeg"):
         from PIL import Image
 
@@ -199,7 +207,10 @@ def image_shape(path: str | Path) -> tuple[int, ...]:
             bands = len(im.getbands())
         return (h, w) if bands in (1, 2) else (h, w, 3)
     with tifffile.TiffFile(path) as tif:
-        return tuple(tif.series[0].shape)
+        shape = tuple(tif.series[0].shape)
+    if len(shape) < 2 or 0 in shape:
+        raise ValueError(f"{path}: TIFF holds no image (shape {shape}); corrupt file?")
+    return shape
 
 
 @dataclass(frozen=True)
@@ -232,7 +243,14 @@ class ImageSummary:
 
 def image_summary(path: str | Path) -> ImageSummary:
     """Shape, dtype, finite value range and text metadata of a TIFF's first series, or of a
-    PNG / JPEG as :func:`read_image` reads it (reads its pixels once, keeps none)."""
+    PNG / JPEG as :func:`read_image` reads it (reads its pixels once, keeps none).
+
+    Raises
+    ------
+    ValueError
+        When the file holds no pixels (a damaged TIFF whose data :func:`read_image` cannot
+        read either); the readers' own errors for a file they cannot parse.
+    """
     if image_format(path) in ("png", "jpeg"):
         img = read_image(path)
         arr = np.asarray(img)
@@ -249,6 +267,8 @@ def image_summary(path: str | Path) -> ImageSummary:
             if isinstance(value, bytes):
                 value = value.decode("utf-8", "replace")
             text[name] = value if isinstance(value, str) else None
+    if arr.ndim < 2 or arr.size == 0:
+        raise ValueError(f"{path}: TIFF holds no image (shape {arr.shape}); corrupt file?")
     values = arr[np.isfinite(arr)] if np.issubdtype(arr.dtype, np.floating) else arr
     lo = float(values.min()) if values.size else None
     hi = float(values.max()) if values.size else None

@@ -180,7 +180,8 @@ def read_spectrum_csv(path: str | Path, columns: tuple[str, str]) -> Spectrum:
     Raises
     ------
     SpectrumError
-        Naming the file, and the row when a value is bad.
+        Naming the file, and the row when a value is bad; also for a file that is not
+        UTF-8 text or not CSV.
     """
     path = Path(path)
     try:
@@ -207,6 +208,10 @@ def read_spectrum_csv(path: str | Path, columns: tuple[str, str]) -> Spectrum:
                     ) from exc
     except OSError as exc:
         raise SpectrumError(f"{path}: cannot read spectrum ({exc})") from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise SpectrumError(
+            f"{path}: not a UTF-8 CSV file ({exc}); write it as CSV {columns[0]},{columns[1]}"
+        ) from exc
     try:
         return Spectrum(np.array(wl), np.array(values))
     except SpectrumError as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
@@ -81,15 +82,27 @@ def read_table(path: str | Path) -> pd.DataFrame:
     Raises
     ------
     TableError
-        When the file is missing, empty or not parseable as CSV.
+        When the file is missing, empty or not parseable as CSV, or a row has more cells
+        than the header has columns (pandas would silently take the first cells for an
+        index and shift every other cell one column to the left).
     """
     path = Path(path)
     if not path.is_file():
         raise TableError(f"{path}: file not found")
     try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+        with warnings.catch_warnings():
+            # index_col=False: extra cells raise this warning instead of making an index
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            df = pd.read_csv(
+                path, dtype=str, keep_default_na=False, skipinitialspace=True, index_col=False
+            )
     except pd.errors.EmptyDataError as exc:
         raise TableError(f"{path}: the file is empty (expected a header line)") from exc
+    except pd.errors.ParserWarning as exc:
+        raise TableError(
+            f"{path}: the first data row has more cells than the header has columns; quote "
+            "cells that hold a comma, or name every column in the header"
+        ) from exc
     except (pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise TableError(f"{path}: not a valid CSV file ({exc})") from exc
     df.columns = [str(c).strip() for c in df.columns]
