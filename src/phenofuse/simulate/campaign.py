@@ -679,6 +679,10 @@ def _store_capture(
             flat[f"{kname}_{o}"] = v
     for kname, v in sc_.get("cwsi_inputs", {}).items():
         flat[kname] = v
+    for name, ears in sc_.get("ears_by_camera", {}).items():  # an ear detector's own frame
+        if cap.rig.cameras[name].kind == "rgb":
+            flat[f"ear_count_visible_{name}"] = ears["count_visible"]
+            flat[f"ear_density_frame_m2_{name}"] = ears["density_frame_m2"]
     return flat
 
 

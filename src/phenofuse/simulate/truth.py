@@ -107,6 +107,46 @@ def ears_truth(cap: CaptureResult, min_pixels: int = 5) -> list[dict]:
     return out
 
 
+def frame_ear_truth(
+    cap: CaptureResult, camera: str, ears: list[dict], min_pixels: int = 20
+) -> dict[str, float | int]:
+    """Ears of one camera's frame: visible, in frame, and the density over its footprint.
+
+    Parameters
+    ----------
+    cap
+        The simulated capture (its scene and rig).
+    camera
+        A rendered camera of the rig.
+    ears
+        :func:`ears_truth` of the capture.
+    min_pixels
+        Fewest visible pixels of an ear in that camera for it to count as visible.
+
+    Returns
+    -------
+    dict
+        ``count_visible`` (ears with at least ``min_pixels`` visible pixels),
+        ``count_in_frame`` (ears whose rachis centre projects inside the image, hidden ones
+        included), ``density_frame_m2`` (``count_in_frame`` over the footprint
+        ``(W / fx)(H / fy) z²`` at the median camera depth ``z`` of those centres, ears m⁻²)
+        and ``ear_depth_m`` (that ``z``; the camera height when there is no ear).
+    """
+    cam = PinholeCamera.from_config(camera, cap.rig.cameras[camera])
+    visible = sum(
+        1 for e in ears if camera in e["cameras"] and e["cameras"][camera]["pixels"] >= min_pixels
+    )
+    zc = ear_centre_depths(cap.scene, cam)
+    z = float(np.median(zc)) if len(zc) else float(cap.scene.camera_height)
+    area = (cam.width / cam.K[0, 0]) * (cam.height / cam.K[1, 1]) * z**2
+    return {
+        "count_visible": int(visible),
+        "count_in_frame": int(len(zc)),
+        "density_frame_m2": float(len(zc) / area),
+        "ear_depth_m": z,
+    }
+
+
 def _median(x: np.ndarray) -> float | None:
     return float(np.median(x)) if x.size else None
 
@@ -220,19 +260,12 @@ def capture_scalars(cap: CaptureResult, master: str = "ms800") -> dict:
 
     # ears: visible in the master, density over the footprint at the ears' median depth
     ears = ears_truth(cap)
-    vis = [e for e in ears if master in e["cameras"] and e["cameras"][master]["pixels"] >= 20]
-    out["ear_count_visible"] = len(vis)
-    cam = PinholeCamera.from_config(master, rig.cameras[master])
-    if len(cap.scene.ear_base):
-        zc = ear_centre_depths(cap.scene, cam)
-        z = float(np.median(zc)) if len(zc) else H
-        fx, fy = cam.K[0, 0], cam.K[1, 1]
-        area = (cam.width / fx) * (cam.height / fy) * z**2
-        out["ear_count_in_frame"] = len(zc)
-        out["ear_density_frame_m2"] = float(len(zc) / area)
-    else:
-        out["ear_count_in_frame"] = 0
-        out["ear_density_frame_m2"] = 0.0
+    frames = {name: frame_ear_truth(cap, name, ears) for name in cap.renders}
+    out["ear_count_visible"] = frames[master]["count_visible"]
+    out["ear_count_in_frame"] = frames[master]["count_in_frame"]
+    out["ear_density_frame_m2"] = frames[master]["density_frame_m2"]
+    # the same per camera: an RGB detector's count and density are those of its own frame
+    out["ears_by_camera"] = frames
     out["ear_density_plot_m2"] = float(cap.scene.crop.get("ear_density", 0.0))
 
     # thermal / CWSI inputs
