@@ -11,6 +11,7 @@ written as TIFF only.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -287,9 +288,52 @@ def nonlinear_message(sensor: str, file_format: str) -> str:
     )
 
 
+#: Suffix of the temporary files :func:`write_bytes` renames into place (``.<name>.*.tmp``).
+TMP_SUFFIX = ".tmp"
+
+
 def _atomic_target(path: Path) -> tuple[int, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    return tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
+
+
+def _write_file(tmp: str, data: bytes | memoryview) -> None:
+    """Write ``data`` into the temporary file ``tmp``: the one place where products, markers
+    and JSON files reach the disk (a full disk raises ``OSError(ENOSPC)`` here; the tests
+    make it fail so)."""
+    with open(tmp, "wb") as f:
+        f.write(data)
+
+
+def write_bytes(path: str | Path, data: bytes | memoryview) -> Path:
+    """Write a file atomically: into a temporary file of the same folder, renamed over
+    ``path`` only once complete.
+
+    An error (a full disk) leaves ``path`` as it was and removes the temporary file; a killed
+    process may leave a hidden ``.<name>.*.tmp``, never a truncated ``path``.
+
+    Parameters
+    ----------
+    path
+        Destination (its folder is created).
+    data
+        The whole content.
+
+    Raises
+    ------
+    OSError
+        From the file system (``errno.ENOSPC`` on a full disk), after the clean-up.
+    """
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    try:
+        os.close(fd)
+        _write_file(tmp, data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def write_tiff(
@@ -297,7 +341,7 @@ def write_tiff(
     data: np.ndarray | Sequence[np.ndarray],
     metadata: dict[str, Any] | None = None,
 ) -> Path:
-    """Write a TIFF atomically (temporary file + rename).
+    """Write a TIFF atomically (encoded in memory, then :func:`write_bytes`).
 
     Parameters
     ----------
@@ -308,44 +352,26 @@ def write_tiff(
     metadata
         Optional JSON-serialisable dict stored in the ImageDescription tag.
     """
-    path = Path(path)
-    fd, tmp = _atomic_target(path)
-    os.close(fd)
-    try:
-        desc = json.dumps(metadata) if metadata else None
-        if isinstance(data, np.ndarray):
-            rgb = data.ndim == 3 and data.shape[-1] in (3, 4)
-            tifffile.imwrite(
-                tmp,
-                data,
-                description=desc,
-                compression="zlib",
-                photometric="rgb" if rgb else "minisblack",
-            )
-        else:  # one page per 2-D array, in one series (read back as C x H x W)
-            stack = np.stack([np.asarray(p) for p in data])
-            tifffile.imwrite(
-                tmp, stack, description=desc, compression="zlib", photometric="minisblack"
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    desc = json.dumps(metadata) if metadata else None
+    buf = io.BytesIO()
+    if isinstance(data, np.ndarray):
+        rgb = data.ndim == 3 and data.shape[-1] in (3, 4)
+        tifffile.imwrite(
+            buf,
+            data,
+            description=desc,
+            compression="zlib",
+            photometric="rgb" if rgb else "minisblack",
+        )
+    else:  # one page per 2-D array, in one series (read back as C x H x W)
+        stack = np.stack([np.asarray(p) for p in data])
+        tifffile.imwrite(buf, stack, description=desc, compression="zlib", photometric="minisblack")
+    return write_bytes(path, buf.getbuffer())
 
 
 def write_text(path: str | Path, text: str) -> Path:
-    """Write a text file atomically."""
-    path = Path(path)
-    fd, tmp = _atomic_target(path)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write a text file (UTF-8) atomically (:func:`write_bytes`)."""
+    return write_bytes(path, text.encode("utf-8"))
 
 
 def write_json(path: str | Path, obj: Any) -> Path:

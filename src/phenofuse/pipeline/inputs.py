@@ -30,13 +30,17 @@ from pydantic import BaseModel
 from phenofuse.capture import Capture
 from phenofuse.config import QcParams, RigConfig
 
-_DIGESTS: dict[tuple[str, int, int], str] = {}
+_DIGESTS: dict[tuple[str, int, int, int, int], str] = {}
 
 
 def file_digest(path: Path | None) -> str:
-    """Content hash of a file (blake2b, 16 bytes), memoised on (path, size, mtime).
+    """Content hash of a file (blake2b, 16 bytes), memoised on (path, size, mtime, ctime,
+    inode).
 
-    ``"missing"`` for a path that does not exist, ``"none"`` for no path.
+    ``"missing"`` for a path that does not exist, ``"none"`` for no path. The change time and
+    the inode make a rewrite that keeps the size and the modification time (``cp -p``,
+    ``rsync -t``, a file renamed over it) hash again; only an in-place rewrite of the same
+    size within the file system's timestamp resolution (a few ms) can go unseen.
     """
     if path is None:
         return "none"
@@ -45,7 +49,7 @@ def file_digest(path: Path | None) -> str:
         st = path.stat()
     except OSError:
         return "missing"
-    memo = (str(path), st.st_size, st.st_mtime_ns)
+    memo = (str(path), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
     if memo not in _DIGESTS:
         h = hashlib.blake2b(digest_size=16)
         with path.open("rb") as f:

@@ -9,12 +9,20 @@ Tables (``results/results.duckdb``)
               campaign's validation problems have ``step = 'validate'`` and no capture.
 ``runs``      one row per ``phenofuse run``: times, version, configuration hash, counts.
 
-Every capture is written in one transaction, so a killed run loses nothing it recorded.
+Consistency (docs/architecture.md#faults): every change that spans several statements is
+one transaction (a batch of captures: their ``captures``, ``traits`` and ``qc`` rows
+together; the validation problems; the manifest clean-up), so after a kill at any moment the
+store opens and holds, for each capture, either every row of one recorded result or none:
+never a trait or qc row without its capture row, nor a capture row without its traits.  What
+a killed run had not committed is rebuilt from the cache markers by the next run; the killed
+run's ``runs`` row says ``interrupted``.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -90,6 +98,20 @@ class Store:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    @contextmanager
+    def _transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
+        """One transaction: committed when the block ends, rolled back on an error (the
+        error raised is the first one, not a failed rollback's)."""
+        con = self.con
+        con.execute("BEGIN TRANSACTION")
+        try:
+            yield con
+            con.execute("COMMIT")
+        except BaseException:
+            with suppress(duckdb.Error):
+                con.execute("ROLLBACK")
+            raise
+
     # ---------------------------------------------------------------- runs
     def start_run(
         self,
@@ -101,6 +123,8 @@ class Store:
         workers: int,
         n_captures: int,
     ) -> None:
+        # one run at a time (the campaign lock): a run still "running" was killed
+        self.con.execute("UPDATE runs SET status = 'interrupted' WHERE status = 'running'")
         self.con.execute(
             "INSERT INTO runs (run_id, started_at, status, phenofuse_version, config_path, "
             "config_hash, executor, workers, n_captures) "
@@ -129,11 +153,15 @@ class Store:
         """Drop rows of captures that are no longer in the manifest."""
         ids = pd.DataFrame({"capture_id": capture_ids})
         self.con.register("current_ids", ids)
-        for table in ("traits", "qc", "captures"):
-            self.con.execute(
-                f"DELETE FROM {table} WHERE capture_id NOT IN (SELECT capture_id FROM current_ids)"
-            )
-        self.con.unregister("current_ids")
+        try:
+            with self._transaction() as con:
+                for table in ("traits", "qc", "captures"):
+                    con.execute(
+                        f"DELETE FROM {table} "
+                        "WHERE capture_id NOT IN (SELECT capture_id FROM current_ids)"
+                    )
+        finally:
+            self.con.unregister("current_ids")
 
     def record(self, results: CaptureResult | list[CaptureResult], run_id: str) -> None:
         """Replace everything stored about some captures, in one transaction.
@@ -174,47 +202,43 @@ class Store:
         con.register("captures_new", captures)
         con.register("traits_new", traits)
         con.register("qc_new", qc)
-        con.execute("BEGIN TRANSACTION")
         try:
-            for table in ("traits", "qc", "captures"):
+            with self._transaction():
+                for table in ("traits", "qc", "captures"):
+                    con.execute(
+                        f"DELETE FROM {table} WHERE capture_id IN (SELECT capture_id FROM ids_new)"
+                    )
                 con.execute(
-                    f"DELETE FROM {table} WHERE capture_id IN (SELECT capture_id FROM ids_new)"
+                    "INSERT INTO captures SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
+                    "kind, sensors, status, qc, run_id, duration_s, ? FROM captures_new",
+                    [now],
                 )
-            con.execute(
-                "INSERT INTO captures SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
-                "kind, sensors, status, qc, run_id, duration_s, ? FROM captures_new",
-                [now],
-            )
-            con.execute(
-                "INSERT INTO traits SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
-                "organ, trait, value, unit, qc, method, step FROM traits_new"
-            )
-            con.execute(
-                "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
-                "SELECT capture_id, step, reason, message, severity, ?, fix FROM qc_new",
-                [run_id],
-            )
-            con.execute("COMMIT")
-        except BaseException:
-            con.execute("ROLLBACK")
-            raise
+                con.execute(
+                    "INSERT INTO traits SELECT capture_id, plot_id, CAST(time AS TIMESTAMPTZ), "
+                    "organ, trait, value, unit, qc, method, step FROM traits_new"
+                )
+                con.execute(
+                    "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+                    "SELECT capture_id, step, reason, message, severity, ?, fix FROM qc_new",
+                    [run_id],
+                )
         finally:
             for name in ("ids_new", "captures_new", "traits_new", "qc_new"):
                 con.unregister(name)
 
     def record_rejected_row(self, capture_id: str, reason: str, message: str, run_id: str) -> None:
         """A manifest row that could not become a capture (no usable id or time)."""
-        self.con.execute("DELETE FROM qc WHERE capture_id = ? AND step = 'manifest'", [capture_id])
-        self.con.execute(
-            "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
-            "VALUES (?, 'manifest', ?, ?, 'error', ?, '')",
-            [capture_id, reason, message, run_id],
-        )
+        with self._transaction() as con:
+            con.execute("DELETE FROM qc WHERE capture_id = ? AND step = 'manifest'", [capture_id])
+            con.execute(
+                "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+                "VALUES (?, 'manifest', ?, ?, 'error', ?, '')",
+                [capture_id, reason, message, run_id],
+            )
 
     def record_validation(self, problems, run_id: str) -> None:
         """The campaign's validation problems (``step = 'validate'``, ``capture_id = ''``),
         replacing those of earlier runs; ``reason`` is ``file[key or line]``."""
-        self.con.execute("DELETE FROM qc WHERE step = 'validate'")
         rows = [
             (
                 "",
@@ -227,12 +251,14 @@ class Store:
             )
             for p in problems
         ]
-        if rows:
-            self.con.executemany(
-                "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                rows,
-            )
+        with self._transaction() as con:
+            con.execute("DELETE FROM qc WHERE step = 'validate'")
+            if rows:
+                con.executemany(
+                    "INSERT INTO qc (capture_id, step, reason, message, severity, run_id, fix) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    rows,
+                )
 
     # ------------------------------------------------------------- exports
     def traits_frame(self) -> pd.DataFrame:
@@ -249,19 +275,24 @@ class Store:
         paths = {}
         query = "SELECT * FROM traits ORDER BY capture_id, organ, trait, step"
         for name, fmt in (("traits.parquet", "PARQUET"), ("traits.csv", "CSV, HEADER")):
-            target = out / name
-            tmp = out / f".{name}.tmp"
-            self.con.execute(f"COPY ({query}) TO '{tmp}' (FORMAT {fmt})")
-            os.replace(tmp, target)
-            paths[name] = target
+            paths[name] = self._copy_to(query, out / name, fmt)
         plots_q = f"""
             SELECT plot_id, CAST(timezone('{timezone}', time) AS DATE) AS date, organ, trait,
                    unit, median(value) AS value, count(*) AS n_captures,
                    count(*) FILTER (WHERE qc <> '') AS n_flagged
             FROM traits WHERE plot_id <> ''
             GROUP BY ALL ORDER BY plot_id, date, organ, trait"""
-        tmp = out / ".plots.parquet.tmp"
-        self.con.execute(f"COPY ({plots_q}) TO '{tmp}' (FORMAT PARQUET)")
-        os.replace(tmp, out / "plots.parquet")
-        paths["plots.parquet"] = out / "plots.parquet"
+        paths["plots.parquet"] = self._copy_to(plots_q, out / "plots.parquet", "PARQUET")
         return paths
+
+    def _copy_to(self, query: str, target: Path, fmt: str) -> Path:
+        """Write a query's result atomically (a temporary file renamed; removed on an
+        error, a full disk)."""
+        tmp = target.parent / f".{target.name}.tmp"
+        try:
+            self.con.execute(f"COPY ({query}) TO '{tmp}' (FORMAT {fmt})")
+            os.replace(tmp, target)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return target

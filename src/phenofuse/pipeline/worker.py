@@ -5,10 +5,19 @@ it returns a :class:`CaptureResult` that the main process records.  Finished ste
 remembered by a marker ``<capture folder>/.steps/<step>.json`` written *after* the step's
 rasters, keyed by a hash of inputs + parameters + code version, so a killed run resumes
 without recomputing anything finished.
+
+Faults (docs/architecture.md#faults): every file is written to a temporary name and renamed
+when complete (:func:`phenofuse.io.images.write_bytes`); a step's old marker is removed
+before its rasters are rewritten and the new one written last.  A write that fails (a full
+disk) fails the step with ``disk_full`` / ``write_failed`` and no marker, and the capture's
+remaining steps are not run; an input that changed while the capture was processed fails
+the steps that read it with ``input_changed:<sensor>`` and no marker.  Such failures are
+never cached: a rerun computes them (:mod:`phenofuse.pipeline.faults`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -23,7 +32,18 @@ from pydantic import BaseModel
 import phenofuse
 from phenofuse.capture import Capture
 from phenofuse.config import QcParams, RigConfig
-from phenofuse.io.images import InputError, read_pages, write_json, write_tiff
+from phenofuse.io.images import InputError, read_pages, write_json
+from phenofuse.pipeline.faults import (
+    DISK_FULL_ERRNOS,
+    NOT_RUN_DISK_FULL,
+    WriteFailed,
+    changed_inputs,
+    input_changed,
+    remove_leftovers,
+    remove_outputs,
+    write_failure,
+    write_products,
+)
 from phenofuse.pipeline.framework import Step, StepContext, StepSkipped, missing_inputs
 from phenofuse.pipeline.inputs import Inputs, digest, rig_layout
 from phenofuse.qc import Qc
@@ -76,15 +96,22 @@ class CaptureResult:
     qc: list[dict[str, str]]
     duration_s: float
     meta: dict[str, dict] = field(default_factory=dict)
+    #: Files of the capture folder (``qc.json``, ``frame.json``) that could not be written.
+    unwritten: list[str] = field(default_factory=list)
 
     @property
     def status(self) -> str:
         states = {s.status for s in self.steps if s.status in ("ok", "failed")}
         if not states:
             return "nothing_to_do"
-        if "failed" in states:
+        if "failed" in states or self.unwritten:
             return "partial" if "ok" in states else "failed"
         return "ok"
+
+    @property
+    def disk_full(self) -> bool:
+        """True when a write of this capture failed on a full disk (``disk_full``)."""
+        return any(q["reason"] == "disk_full" for q in self.qc)
 
     @property
     def computed(self) -> list[str]:
@@ -174,12 +201,14 @@ class _Done:
 
 def _reusable(marker: dict | None, static: str, inputs: Inputs, folder: Path, job: Job) -> bool:
     """A finished step's marker still holds: same static key, every input it read unchanged,
-    its rasters present; a failure only with ``keep_failures``."""
+    its rasters and files present; a failure only with ``keep_failures``."""
     if marker is None or marker.get("static") != static:
         return False
     if marker.get("status") == "failed" and not job.keep_failures:
         return False
     if not all((folder / f"{r}.tif").is_file() for r in marker.get("rasters", [])):
+        return False
+    if not all((folder / f"{f}.json").is_file() for f in marker.get("files", [])):
         return False
     return inputs.unchanged(marker.get("reads", {}))
 
@@ -187,10 +216,12 @@ def _reusable(marker: dict | None, static: str, inputs: Inputs, folder: Path, jo
 def process_capture(job: Job, capture: Capture) -> CaptureResult:
     """Run every applicable step of one capture (reusing finished ones).
 
-    A step that fails gives the capture a ``qc`` reason; the other steps still run.
+    A step that fails gives the capture a ``qc`` reason; the other steps still run, except
+    after a full disk (they are skipped, ``not_run:disk_full``).
     """
     t0 = time.perf_counter()
     folder = capture_dir(job.output_dir, capture.capture_id)
+    remove_leftovers(folder)
     markers = folder / MARKERS
     records: list[StepRecord] = []
     traits: list[dict[str, Any]] = []
@@ -200,6 +231,8 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
     step_meta: dict[str, dict] = {}
     manifest_qc = job.manifest_qc.get(capture.capture_id, [])
     inputs = Inputs(capture, job.rig, job.qc_params, job.timezone)
+    seen: dict[str, Any] = {}  # input name -> fingerprint first recorded for this capture
+    disk_full = ""  # the step whose write found the disk full
 
     for step in job.steps:
         if step.resolve_sensors(capture, job.rig) is None:
@@ -210,12 +243,7 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
         missing = [n for n in step.needs if n not in done]
         if missing:
             message = f"earlier step(s) {', '.join(missing)} did not succeed"
-            records.append(
-                StepRecord(
-                    step.name, "skipped", reason=f"needs:{'+'.join(missing)}", message=message
-                )
-            )
-            qc_rows.append(_qc_row(step.name, {"code": records[-1].reason, "message": message}))
+            _skip(step.name, f"needs:{'+'.join(missing)}", message, records, qc_rows)
             continue
         params = job.params.get(step.section) if step.section else None
         declared = [n for n in step.needs + step.uses if n in done]
@@ -229,7 +257,13 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
         if not reuse and not selected:
             records.append(StepRecord(step.name, "not_selected"))
             continue
-        if not reuse:
+        if not reuse and disk_full:
+            message = f"not run: the disk is full (see the {disk_full} step)"
+            _skip(step.name, NOT_RUN_DISK_FULL, message, records, qc_rows)
+            continue
+        if reuse:
+            seen.update({k: v for k, v in marker.get("reads", {}).items() if k not in seen})
+        else:
             ctx = StepContext(
                 capture,
                 job.rig,
@@ -240,22 +274,10 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
                 {k: job.context[k] for k in step.context if k in job.context},
                 job.timezone,
             )
-            previous = marker
-            marker = _run_step(step, ctx, static, folder)
-            _remove_stale(previous, marker, folder)
-            write_json(marker_path, marker)
-        records.append(
-            StepRecord(
-                step.name,
-                marker["status"],
-                marker["key"],
-                reuse,
-                marker.get("duration_s", 0.0),
-                marker.get("reason", ""),
-                marker.get("message", ""),
-                "" if reuse else marker.get("traceback", ""),
-            )
-        )
+            marker = _compute(step, ctx, static, folder, marker, inputs, seen)
+            if marker.get("reason") == "disk_full":
+                disk_full = step.name
+        records.append(_step_record(step.name, marker, reuse))
         step_meta[step.name] = {
             "status": marker["status"],
             "meta": marker.get("meta", {}),
@@ -282,7 +304,7 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
     for reason, message in manifest_qc:
         qc_rows.append(_qc_row("manifest", {"code": reason, "message": message}))
 
-    _write_capture_files(folder, capture.capture_id, frame, records, step_meta, qc_rows)
+    unwritten = _capture_files(folder, capture.capture_id, frame, records, step_meta, qc_rows)
     for row in traits:
         row.update(
             capture_id=capture.capture_id, plot_id=capture.plot_id, time=capture.time.isoformat()
@@ -298,19 +320,118 @@ def process_capture(job: Job, capture: Capture) -> CaptureResult:
         [dict(q, capture_id=capture.capture_id) for q in qc_rows],
         time.perf_counter() - t0,
         {name: m["meta"] for name, m in step_meta.items() if m["status"] == "ok"},
+        unwritten,
     )
 
 
+def _step_record(step: str, marker: dict, reused: bool) -> StepRecord:
+    """The outcome of a step from its marker (the traceback only when computed now)."""
+    return StepRecord(
+        step,
+        marker["status"],
+        marker["key"],
+        reused,
+        marker.get("duration_s", 0.0),
+        marker.get("reason", ""),
+        marker.get("message", ""),
+        "" if reused else marker.get("traceback", ""),
+    )
+
+
+def _skip(
+    step: str, reason: str, message: str, records: list[StepRecord], qc_rows: list[dict]
+) -> None:
+    """Record a step not run (``skipped``) and its qc row."""
+    records.append(StepRecord(step, "skipped", reason=reason, message=message))
+    qc_rows.append(_qc_row(step, {"code": reason, "message": message}))
+
+
+def _compute(
+    step: Step,
+    ctx: StepContext,
+    static: str,
+    folder: Path,
+    previous: dict | None,
+    inputs: Inputs,
+    seen: dict[str, Any],
+) -> dict:
+    """Run a step and keep its result: the old marker removed first (its rasters are about
+    to be overwritten), the outputs written, the inputs re-checked, the new marker written
+    last. A result computed from changed inputs or not written whole gets no marker
+    (``transient``): a rerun computes it."""
+    marker_path = folder / MARKERS / f"{step.name}.json"
+    with contextlib.suppress(OSError):
+        marker_path.unlink(missing_ok=True)
+    marker = _run_step(step, ctx, static, folder)
+    changed = changed_inputs(marker["reads"], seen, inputs)
+    if changed and not marker.get("transient"):
+        capture_id = ctx.capture.capture_id
+        found = [input_changed(n, inputs, capture_id, step.name) for n in changed]
+        marker = _discarded(marker, folder, found)
+    _remove_stale(previous, marker, folder)
+    if not marker.get("transient"):
+        try:
+            write_json(marker_path, marker)
+        except OSError as exc:
+            marker = _discarded(marker, folder, [write_failure(marker_path, exc)])
+    return marker
+
+
+def _discarded(marker: dict, folder: Path, found: list[Qc]) -> dict:
+    """A step's result not kept: its outputs deleted, a failed marker carrying ``found``
+    that is not written (``transient``)."""
+    remove_outputs(folder, marker.get("rasters", []), marker.get("files", []))
+    return {
+        **marker,
+        "status": "failed",
+        "reason": found[0].code,
+        "message": found[0].message,
+        "qc": [q.as_dict() for q in found],
+        "rasters": [],
+        "files": [],
+        "pages": [],
+        "traits": [],
+        "frame": None,
+        "transient": True,
+    }
+
+
+def _capture_files(folder, capture_id, frame, records, step_meta, qc_rows) -> list[str]:
+    """Write ``frame.json`` and ``qc.json`` (:func:`_write_capture_files`); the names of
+    those not written. On a failure ``qc.json`` is removed (a later run writes it again) and,
+    unless the capture already has one, a qc record is added to ``qc_rows``."""
+    try:
+        _write_capture_files(folder, capture_id, frame, records, step_meta, qc_rows)
+    except WriteFailed as exc:
+        with contextlib.suppress(OSError):
+            (folder / "qc.json").unlink(missing_ok=True)
+        q = write_failure(exc.path, exc.error)
+        if not any(row["reason"] == q.code for row in qc_rows):
+            qc_rows.append(_qc_row("capture", q.as_dict()))
+        return [exc.path.name]
+    return []
+
+
 def _write_capture_files(folder, capture_id, frame, records, step_meta, qc_rows) -> None:
-    """``frame.json`` and, when anything was computed (or it is missing), ``qc.json``."""
+    """``frame.json`` and, when anything was computed (or it is missing), ``qc.json``.
+
+    Raises
+    ------
+    WriteFailed
+        Naming the file that could not be written.
+    """
+    targets: list[tuple[Path, Any]] = []
     if frame is not None:
-        write_json(folder / "frame.json", frame)
+        targets.append((folder / "frame.json", frame))
     computed = any(not r.cached and r.status in ("ok", "failed", "skipped") for r in records)
     if computed or not (folder / "qc.json").exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        write_json(
-            folder / "qc.json", {"capture_id": capture_id, "steps": step_meta, "qc": qc_rows}
-        )
+        qc = {"capture_id": capture_id, "steps": step_meta, "qc": qc_rows}
+        targets.append((folder / "qc.json", qc))
+    for path, obj in targets:
+        try:
+            write_json(path, obj)
+        except OSError as exc:
+            raise WriteFailed(path, exc) from exc
 
 
 def _trait_rows(step: str, marker: dict, manifest_qc: list[tuple[str, str]]) -> list[dict]:
@@ -352,8 +473,23 @@ def _remove_stale(previous: dict | None, marker: dict, folder: Path) -> None:
             (folder / f"{name}{suffix}").unlink(missing_ok=True)
 
 
+def _transient_failure(q: Qc) -> dict[str, Any]:
+    """Marker fields of a failure not to be cached (a full disk): no marker is written."""
+    return {
+        "status": "failed",
+        "reason": q.code,
+        "message": q.message,
+        "qc": [q.as_dict()],
+        "transient": True,
+    }
+
+
 def _run_step(step: Step, ctx: StepContext, static: str, folder: Path) -> dict:
-    """Run one step and write its outputs; return the marker content (with what it read)."""
+    """Run one step and write its outputs; return the marker content (with what it read).
+
+    A write the file system refuses, or a full disk met by the step itself, gives a failed
+    marker with ``transient`` set: it is not to be written (a rerun computes the step).
+    """
     t0 = time.perf_counter()
     marker: dict[str, Any] = {
         "static": static,
@@ -371,6 +507,9 @@ def _run_step(step: Step, ctx: StepContext, static: str, folder: Path) -> dict:
                 f"step {step.name!r} wrote {', '.join(undeclared)}, not in its declared "
                 f"outputs {', '.join(step.outputs) or '(none)'}: declare them in its Step"
             )
+        write_products(folder, out.rasters, out.files)
+    except WriteFailed as exc:
+        marker.update(_transient_failure(write_failure(exc.path, exc.error)))
     except StepSkipped as exc:
         q = Qc(exc.reason, exc.message, "info", exc.fix)
         marker.update(status="skipped", reason=exc.reason, message=exc.message, qc=[q.as_dict()])
@@ -379,21 +518,21 @@ def _run_step(step: Step, ctx: StepContext, static: str, folder: Path) -> dict:
         qc = [w.as_dict() for w in ctx.qc if w.code != exc.reason] + [q.as_dict()]
         marker.update(status="failed", reason=exc.reason, message=exc.message, qc=qc)
     except Exception as exc:  # a bug or an unforeseen input: flag the capture, go on
-        reason = f"error:{step.name}"
-        message = f"{type(exc).__name__}: {exc}"
-        q = Qc(reason, message, "error", "see run.log for the traceback; report it if a bug")
-        marker.update(
-            status="failed",
-            reason=reason,
-            message=message,
-            qc=[q.as_dict()],
-            traceback=traceback.format_exc(limit=12),
-        )
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:  # met by the step
+            where = exc.filename or f"a file of the {step.name} step"
+            marker.update(_transient_failure(write_failure(where, exc)))
+        else:
+            reason = f"error:{step.name}"
+            message = f"{type(exc).__name__}: {exc}"
+            q = Qc(reason, message, "error", "see run.log for the traceback; report it if a bug")
+            marker.update(
+                status="failed",
+                reason=reason,
+                message=message,
+                qc=[q.as_dict()],
+                traceback=traceback.format_exc(limit=12),
+            )
     else:
-        for name, data in out.rasters.items():
-            write_tiff(folder / f"{name}.tif", data)
-        for name, obj in out.files.items():
-            write_json(folder / f"{name}.json", obj)
         qc = list(dict.fromkeys(ctx.qc + list(out.qc)))
         marker.update(
             status="ok",
