@@ -87,8 +87,11 @@ def campaign(tmp_path_factory) -> Path:
         treatments=[[60, 60, 60]],
         fungicide=["32-39-65"],
         cloudiness_per_date=[0.0],
-        sensor__rgb_resolution_scale=0.5,  # the ear step needs <= 1 mm/px
+        sensor__rgb_resolution_scale=0.25,
     )
+    # the ear step must run; at 1/4 resolution (1.3 mm/px) only with a raised limit: the
+    # counts do not matter here, and the run takes 4.8 s instead of 13 s at 1/2 resolution
+    _edit_toml(path, lambda d: d.setdefault("ears", {}).__setitem__("max_ground_sampling_mm", 2.0))
     _edit_toml(folder / "rig.toml", lambda d: d.__setitem__("ddtm", "rig.ddtm"))
     (folder / "rig.ddtm").write_text(json.dumps({"slaves": {}}))
     return path
