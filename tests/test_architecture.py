@@ -49,7 +49,11 @@ def test_the_pipeline_imports_no_command_line_module():
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module:
-                assert ".cli" not in node.module and "cli_" not in node.module, (path, node.module)
+                parts = node.module.split(".")
+                if parts[0] != "phenofuse":  # e.g. distributed.client
+                    continue
+                bad = [p for p in parts if p == "cli" or p.startswith("cli_")]
+                assert not bad, (path, node.module)
 
 
 # --------------------------------------------------------------- how to add a step

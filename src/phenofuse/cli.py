@@ -155,6 +155,20 @@ def steps() -> None:
     Console(width=160).print(table)
 
 
+def _scheduler_value(value: str | None) -> str | None:
+    """``--scheduler``: a usage error (exit status 2) unless tcp://HOST:PORT, local:N or a
+    scheduler file."""
+    if value is None:
+        return None
+    from phenofuse.pipeline.executors import SchedulerError, parse_scheduler
+
+    try:
+        parse_scheduler(value)
+    except SchedulerError as exc:
+        raise typer.BadParameter(str(exc).removeprefix("--scheduler ")) from exc
+    return value
+
+
 @app.command()
 def run(
     campaign: CampaignArg,
@@ -162,7 +176,14 @@ def run(
         int | None, typer.Option("--workers", "-j", help="Local worker processes [default: cores]")
     ] = None,
     scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786")
+        str | None,
+        typer.Option(
+            help="Run on Dask: tcp://HOST:PORT (a running `dask scheduler`; start workers with "
+            "`dask worker tcp://HOST:PORT --nthreads 1 --resources capture=1`), local:N (N "
+            "worker processes on this machine) or a scheduler file (.json); see "
+            "docs/cluster.md",
+            callback=_scheduler_value,
+        ),
     ] = None,
     only: Annotated[
         list[str] | None, typer.Option("--only", help="Only (re)compute this step (repeatable)")
@@ -191,11 +212,15 @@ def run(
 
     Exit status: 0 every capture succeeded; 1 some capture failed or was partial, or a
     manifest row was rejected (results of the others are written); 2 the campaign is invalid
-    (nothing was run; with --strict, warnings count); 3 another run or analysis of the same
-    campaign is in progress (nothing was run; the message names its process).
+    (nothing was run; with --strict, warnings count), or the --scheduler cannot be reached; 3
+    another run or analysis of the same campaign is in progress (nothing was run; the message
+    names its process); 4 the Dask scheduler was lost during the run (finished captures are
+    kept: rerun the same command to resume).
     """
-    from phenofuse.pipeline.lock import EXIT_LOCKED, CampaignLocked
-    from phenofuse.pipeline.runner import EXIT_INVALID, CampaignInvalid, run_campaign
+    from phenofuse.pipeline.executors import SchedulerError
+    from phenofuse.pipeline.exit_codes import EXIT_INVALID, EXIT_LOCKED
+    from phenofuse.pipeline.lock import CampaignLocked
+    from phenofuse.pipeline.runner import CampaignInvalid, run_campaign
 
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING)
     try:
@@ -224,6 +249,9 @@ def run(
     except KeyError as exc:
         err.print(f"[red]error[/]: {exc.args[0]}")
         raise typer.Exit(EXIT_INVALID) from exc
+    except SchedulerError as exc:  # unreachable (2) or lost during the run (4)
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(exc.exit_code) from exc
     c = summary.status_counts
     err.print(
         f"{summary.n_captures} captures: {c.get('ok', 0)} ok, {c.get('partial', 0)} partial, "
@@ -263,7 +291,8 @@ def analyse(
 
     from phenofuse.agronomy.campaign import AnalysisInputError, analyse_campaign
     from phenofuse.config import CampaignConfig
-    from phenofuse.pipeline.lock import EXIT_LOCKED, CampaignLocked, campaign_lock
+    from phenofuse.pipeline.exit_codes import EXIT_LOCKED
+    from phenofuse.pipeline.lock import CampaignLocked, campaign_lock
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING)
     folder = CampaignConfig.load(campaign).output_dir

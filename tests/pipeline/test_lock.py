@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 from phenofuse.cli import app
 from phenofuse.config import CampaignConfig
 from phenofuse.examples import tiny_campaign
-from phenofuse.pipeline.lock import EXIT_LOCKED, LOCK_NAME, CampaignLocked, campaign_lock
+from phenofuse.pipeline.exit_codes import EXIT_LOCKED
+from phenofuse.pipeline.lock import LOCK_NAME, CampaignLocked, campaign_lock
 from phenofuse.pipeline.runner import run_campaign
 
 #: Another process: takes the lock of argv[1] for argv[2], says so, holds it until stdin ends.

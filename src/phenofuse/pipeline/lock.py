@@ -33,9 +33,6 @@ from pathlib import Path
 #: The lock file, in the campaign's output folder.
 LOCK_NAME = ".phenofuse.lock"
 
-#: Exit status of a command refused because another one holds the campaign's lock (nothing
-#: was written; the same for every command that takes it: ``run``, ``analyse``).
-EXIT_LOCKED = 3
 
 #: How long a refused command waits for the holder's description to appear (s): the holder
 #: writes it right after it took the lock.

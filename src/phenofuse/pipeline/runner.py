@@ -2,7 +2,8 @@
 
 The runner is the only place that knows the order of the stages (``steps.STEPS``).
 Captures are the unit of parallel work: a local process pool (``--workers N``) or a Dask
-cluster (``--scheduler tcp://host:8786``) runs :func:`~phenofuse.pipeline.worker.process_capture`;
+cluster (``--scheduler tcp://host:8786`` or ``local:N``, docs/cluster.md) runs
+:func:`~phenofuse.pipeline.worker.process_capture`;
 the main process alone writes the DuckDB store, the run log and the exports.
 """
 
@@ -10,11 +11,10 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 import uuid
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,14 +31,21 @@ from rich.progress import (
 )
 
 import phenofuse
-from phenofuse.capture import Campaign, Capture, load_campaign
+from phenofuse.capture import Campaign, load_campaign
 from phenofuse.config import CampaignConfig, config_hash
 from phenofuse.pipeline.context import campaign_context, load_panel
+from phenofuse.pipeline.executors import (
+    SchedulerLost,
+    _Executor,
+    default_workers,
+    parse_scheduler,
+)
+from phenofuse.pipeline.exit_codes import EXIT_OK, EXIT_SOME_FAILED
 from phenofuse.pipeline.framework import Step
 from phenofuse.pipeline.lock import campaign_lock
 from phenofuse.pipeline.steps import STEPS, step_by_name
 from phenofuse.pipeline.store import Store
-from phenofuse.pipeline.worker import CaptureResult, Job, process_capture
+from phenofuse.pipeline.worker import CaptureResult, Job
 from phenofuse.validate import Problem, ValidationReport, validate_campaign
 
 log = logging.getLogger("phenofuse")
@@ -47,10 +54,6 @@ log = logging.getLogger("phenofuse")
 FLUSH_EVERY = 64
 FLUSH_S = 2.0
 
-
-#: Exit status of ``phenofuse run`` (and ``validate``); ``EXIT_LOCKED`` (3,
-#: :mod:`phenofuse.pipeline.lock`): another command holds the campaign, nothing was run.
-EXIT_OK, EXIT_SOME_FAILED, EXIT_INVALID = 0, 1, 2
 
 #: Validation problems printed by ``run`` before "... and N more".
 MAX_PRINTED_PROBLEMS = 20
@@ -112,54 +115,6 @@ class RunLog:
         self.f.close()
 
 
-# ------------------------------------------------------------------------- executors
-def _map_local(job: Job, captures: list[Capture], workers: int) -> Iterator[CaptureResult]:
-    if workers <= 1:
-        for c in captures:
-            yield process_capture(job, c)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    ctx = mp.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(process_capture, job, c) for c in captures]
-        try:
-            for fut in as_completed(futures):
-                yield fut.result()
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
-
-
-def _map_dask(job: Job, captures: list[Capture], scheduler: str) -> Iterator[CaptureResult]:
-    from distributed import Client, as_completed
-
-    with Client(scheduler) as client:
-        job_future = client.scatter(job, broadcast=True)
-        futures = [
-            client.submit(
-                process_capture,
-                job_future,
-                c,
-                key=f"capture-{c.capture_id}-{uuid.uuid4().hex[:6]}",
-                pure=False,
-            )
-            for c in captures
-        ]
-        for fut in as_completed(futures):
-            yield fut.result()
-
-
-def default_workers() -> int:
-    """Cores available to this process."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
 def _selected_steps(steps: tuple[Step, ...], only: Iterable[str] | None) -> frozenset[str] | None:
     if not only:
         return None
@@ -219,7 +174,10 @@ def run_campaign(
     workers
         Local worker processes (default: ``processing.workers``, else the number of cores).
     scheduler
-        Dask scheduler address; overrides ``processing.scheduler``.
+        Dask executor; overrides ``processing.scheduler``: ``tcp://HOST:PORT`` (a running
+        ``dask scheduler``), ``local:N`` (a LocalCluster of N single-threaded worker
+        processes, started and closed by the run) or a scheduler file (``.json``); see
+        :func:`parse_scheduler` and docs/cluster.md.
     only
         Step names to (re)compute; other steps are reused from the cache when available.
     force
@@ -244,6 +202,11 @@ def run_campaign(
     CampaignLocked
         When another process (a run, an analysis) holds the campaign's lock: nothing is
         validated or written (exit status ``EXIT_LOCKED``).
+    SchedulerError
+        An unusable ``scheduler`` value or a scheduler that does not answer
+        (:class:`SchedulerUnreachable`): nothing is run (``exit_code`` ``EXIT_INVALID``); the
+        scheduler lost during the run (:class:`SchedulerLost`): the run is recorded as
+        aborted, finished captures are kept, a rerun resumes (``EXIT_ABORTED``).
     """
     t0 = time.perf_counter()
     config_path = Path(config_path).resolve()
@@ -296,14 +259,19 @@ def _run(
     """:func:`run_campaign` under the campaign's lock."""
     problems = _validated(config_path, strict, console)
     cfg = CampaignConfig.load(config_path)
+    if scheduler:
+        spec = parse_scheduler(scheduler)  # before anything is written
+    elif cfg.processing.scheduler:
+        spec = parse_scheduler(cfg.processing.scheduler, "[processing] scheduler")
+    else:
+        spec = None
     campaign: Campaign = load_campaign(cfg)
     out = cfg.output_dir
     out.mkdir(parents=True, exist_ok=True)
     run_id = time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
     runlog = RunLog(out / "run.log", run_id)
-    scheduler = scheduler or cfg.processing.scheduler
     n_workers = workers or cfg.processing.workers or default_workers()
-    executor = f"dask:{scheduler}" if scheduler else f"local:{n_workers}"
+    ex = _Executor(spec, n_workers, console)
     only_set = _selected_steps(steps, only)
 
     job, rejected, params, panel_cfg = _make_job(
@@ -313,15 +281,12 @@ def _run(
     store = Store(out / "results.duckdb")
     counts = _Counts()
     results: list[CaptureResult] = []
+    recorder = None
     try:
-        info = _RunInfo(run_id, config_path, executor, n_workers, only_set, force)
+        ex.open(runlog)  # a cluster is reached before the run is recorded
+        info = _RunInfo(run_id, config_path, ex.name, ex.n_workers, only_set, force)
         _start(store, runlog, console, info, cfg, captures, problems, rejected)
-
-        def mapper(job_: Job, batch: list[Capture]):
-            if scheduler:
-                return _map_dask(job_, batch, scheduler)
-            return _map_local(job_, batch, n_workers)
-
+        mapper = ex.map
         show = cfg.processing.progress if progress is None else progress
         with _progress_bar(console, show) as bar:
             task = bar.add_task(cfg.campaign.name, total=len(captures))
@@ -346,10 +311,13 @@ def _run(
             **{f"n_{k}": v for k, v in counts.as_dict().items()},
         )
     except BaseException as exc:
+        if isinstance(exc, SchedulerLost) and recorder is not None:
+            recorder.flush()  # the captures received before the loss are stored
         store.finish_run(run_id, f"aborted: {type(exc).__name__}", counts.as_dict())
         runlog.event("run_aborted", level="error", error=f"{type(exc).__name__}: {exc}")
         raise
     finally:
+        ex.close()
         store.close()
         runlog.close()
     _after_run(out, config_path, run_id, console, report, analyse)
