@@ -287,19 +287,16 @@ def analyse(
     Exit status 2 when an input table is unusable (the message names file, row and fix); 3
     when a run or another analysis of the campaign is in progress (nothing was written).
     """
-    from contextlib import nullcontext
-
     from phenofuse.agronomy.campaign import AnalysisInputError, analyse_campaign
     from phenofuse.config import CampaignConfig
     from phenofuse.pipeline.exit_codes import EXIT_LOCKED
-    from phenofuse.pipeline.lock import CampaignLocked, campaign_lock
+    from phenofuse.pipeline.lock import CampaignLocked, lock_if_present
 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING)
     folder = CampaignConfig.load(campaign).output_dir
-    # held while it reads too: a run in progress would change the tables under it
-    lock = campaign_lock(folder, "analyse") if folder.is_dir() else nullcontext()
     try:
-        with lock:
+        # held while it reads too: a run in progress would change the tables under it
+        with lock_if_present(folder, "analyse"):
             result = analyse_campaign(campaign)
     except AnalysisInputError as exc:
         err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
@@ -343,18 +340,26 @@ def export(
     exported too: thermal time, season summaries, predictions, letters. Every export records
     the software version, the configuration hash and the run id (provenance.json). Exit
     status 2 when the campaign cannot be exported or the folder already holds an export
-    (see --overwrite).
+    (see --overwrite); 3 when a run or an analysis of the campaign is in progress.
     """
+    from phenofuse.config import CampaignConfig
     from phenofuse.export import FORMATS, ExportExistsError, ExportInputError, export_campaign
+    from phenofuse.pipeline.exit_codes import EXIT_LOCKED
+    from phenofuse.pipeline.lock import CampaignLocked, lock_if_present
 
     if format not in FORMATS:
         err.print(f"[red]error[/]: --format {escape(format)}: use one of {', '.join(FORMATS)}")
         raise typer.Exit(2)
     try:
-        result = export_campaign(campaign, format, out_dir, overwrite=overwrite)
+        # a run holds results.duckdb open for writing: wait for it rather than read half
+        with lock_if_present(CampaignConfig.load(campaign).output_dir, "export"):
+            result = export_campaign(campaign, format, out_dir, overwrite=overwrite)
     except (ExportInputError, ExportExistsError) as exc:
         err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
         raise typer.Exit(2) from exc
+    except CampaignLocked as exc:
+        err.print(f"[red]error[/]: {escape(str(exc))}", highlight=False)
+        raise typer.Exit(EXIT_LOCKED) from exc
     if result.missing:
         err.print(
             f"[yellow]warning[/]: {campaign}: {len(result.missing)} mandatory MIAPPE field(s) "

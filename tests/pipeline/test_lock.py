@@ -129,8 +129,13 @@ def test_a_second_run_is_refused_and_writes_nothing(campaign, hold):
     after = {p.name: (p.stat().st_mtime_ns, p.stat().st_size) for p in out.iterdir()}
     after.pop(LOCK_NAME)  # the holder's
     assert after == before  # results.duckdb, run.log, ... untouched
-    res = runner.invoke(app, ["analyse", str(campaign)])  # the analysis is refused too
-    assert res.exit_code == EXIT_LOCKED and f"pid {proc.pid}" in res.output, res.output
+    # the analysis is refused too, and the readers of the store: a run holds it open
+    for command in (["analyse"], ["export", "--format", "wide"], ["report"]):
+        res = runner.invoke(app, [*command, str(campaign)])
+        text = " ".join(res.output.split())
+        assert res.exit_code == EXIT_LOCKED and f"pid {proc.pid}" in text, (command, res.output)
+        assert "Traceback" not in res.output
+    assert not (out / "export").exists() and not (out / "report").exists()
     proc.stdin.close()
     proc.wait(10)
     res = runner.invoke(app, ["run", str(campaign), "-j", "1", "--no-progress", "--no-report"])

@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
@@ -155,6 +155,22 @@ def campaign_lock(output_dir: str | Path, what: str = "run") -> Iterator[LockHol
             if held.count == 0:
                 del _held[folder]
                 _release(folder, held)
+
+
+def lock_if_present(output_dir: str | Path, what: str) -> AbstractContextManager:
+    """:func:`campaign_lock` of an output folder that exists; nothing to hold otherwise.
+
+    For the commands that read or add to what a run wrote (``analyse``, ``export``,
+    ``report``): with no results folder there is no run to exclude, and taking the lock would
+    create the folder.
+
+    Raises
+    ------
+    CampaignLocked
+        On entering, when another process holds the lock.
+    """
+    folder = Path(output_dir)
+    return campaign_lock(folder, what) if folder.is_dir() else nullcontext()
 
 
 def _acquire(folder: Path, what: str) -> int:
