@@ -19,6 +19,7 @@ thousand samples per iteration replaces the slow full-image sampling.
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 
 import cv2
@@ -36,9 +37,15 @@ def _itk():
 
 
 def set_threads(threads: int) -> None:
-    """Set the ITK thread count globally (the only safe way, ITKElastix #295)."""
+    """Set the ITK thread count globally (the only safe way, ITKElastix #295), at most the
+    process' limit ``ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS`` when it is set (a pipeline
+    worker's share of the cores, :func:`phenofuse.pipeline.executors.limit_threads`)."""
     itk = _itk()
-    itk.MultiThreaderBase.SetGlobalDefaultNumberOfThreads(int(threads))
+    cap = os.environ.get("ITK_GLOBAL_DEFAULT_NUMBER_OF_THREADS", "")
+    n = int(threads)
+    if cap.isdigit() and int(cap) > 0:
+        n = min(n, int(cap))
+    itk.MultiThreaderBase.SetGlobalDefaultNumberOfThreads(n)
 
 
 def parameter_map(params: BsplineParams, schedule_px: list[int]):
